@@ -1,0 +1,128 @@
+"""Every tunable of the SDK, with its default, in one place.
+
+All configs are frozen dataclasses passed explicitly. The defaults are the values chosen by
+measurement on the benchmark sequences (see README "Chosen hyperparameters" and
+``benchmarks/``); the paper leaves most of them unpublished.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from .errors import ConfigError
+
+FEATURE_KINDS = ("xfeat", "xfeat-sparse", "ace")
+HEAD_KINDS = ("trimlp", "hommlp")
+MODES = ("realtime", "offline")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Feature extraction. ``scale`` resizes the colour image before the extractor (1.0 = full)."""
+
+    kind: str = "xfeat"
+    scale: float = 0.5
+    max_keypoints: int = 2048  # xfeat-sparse: top-k keypoints per frame
+    ace_weights: str | None = None  # path to user-supplied ACE encoder weights (never bundled)
+    num_threads: int = 1  # torch threads of the extraction thread
+
+    def __post_init__(self) -> None:
+        if self.kind not in FEATURE_KINDS:
+            raise ConfigError(f"unknown feature extractor {self.kind!r}; choose from {FEATURE_KINDS}")
+        if not 0.1 <= self.scale <= 1.0:
+            raise ConfigError(f"feature scale must be in [0.1, 1], got {self.scale}")
+
+
+@dataclass(frozen=True)
+class HeadConfig:
+    """The scene coordinate regression head (the map).
+
+    TriMLP: ``layers`` hidden layers of ``hidden`` units, then logits over three ``grid``×``grid``
+    planes whose basis spans ``centre ± basis_half_extent_m`` (centre = centroid of the first
+    frame's points). HomMLP: same hidden layers with residual skips, homogeneous output.
+    """
+
+    kind: str = "trimlp"
+    hidden: int = 128
+    layers: int = 3
+    grid: int = 16
+    basis_half_extent_m: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in HEAD_KINDS:
+            raise ConfigError(f"unknown head {self.kind!r}; choose from {HEAD_KINDS}")
+        if self.layers < 1 or self.hidden < 8 or self.grid < 2:
+            raise ConfigError(f"head too small: {self}")
+
+
+@dataclass(frozen=True)
+class RansacConfig:
+    """Relocalization by RANSAC over 3-point Kabsch hypotheses."""
+
+    hypotheses: int = 128  # H
+    inlier_threshold_m: float = 0.10  # τ, on the 3D residual distance
+    max_points: int = 2048  # features scored per frame (random subset when more)
+    refine_iterations: int = 2
+    min_inliers: int = 12
+    min_inlier_ratio: float = 0.10  # below this the result is success=False
+
+    def __post_init__(self) -> None:
+        if self.hypotheses < 1 or self.inlier_threshold_m <= 0 or self.max_points < 3:
+            raise ConfigError(f"invalid RANSAC config: {self}")
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Keyframes, optimisation window, feature sampling and map optimisation (paper §3.3)."""
+
+    keyframe_interval_s: float = 0.25  # σ
+    keyframe_min_inlier_ratio: float = 0.5  # λ_min
+    window_local: int = 3  # W_L newest keyframes
+    window_global: int = 3  # W_G sampled older keyframes
+    alpha: float = 1.0  # window sampling: p ∝ 1/|P| + α(1-λ)
+    beta: float = 1.0  # feature sampling: p ∝ uniform + β(1-λ)
+    batch_size: int = 1024  # B
+    steps_per_cycle: int = 4  # N_B
+    learning_rate: float = 3e-3
+    bootstrap_steps: int = 60  # map steps on the first frame before tracking starts
+    offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
+    loss: str = "l2"  # "l2" (paper) or "huber"
+    huber_delta_m: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.loss not in ("l2", "huber"):
+            raise ConfigError(f"unknown loss {self.loss!r}")
+        if self.batch_size < 1 or self.steps_per_cycle < 1 or self.learning_rate <= 0:
+            raise ConfigError(f"invalid mapping config: {self}")
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Everything the SLAM system needs. ``device``: "auto" | "cpu" | "cuda"."""
+
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    head: HeadConfig = field(default_factory=HeadConfig)
+    ransac: RansacConfig = field(default_factory=RansacConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    mode: str = "realtime"
+    device: str = "auto"
+    seed: int = 0
+    preset: str = "default"
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ConfigError(f"unknown mode {self.mode!r}; choose from {MODES}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ConfigError(f"unknown device {self.device!r}; choose auto, cpu or cuda")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_overrides(self, **sections: dict[str, Any]) -> "SlamConfig":
+        """Copy with fields replaced, e.g. ``with_overrides(head={"kind": "hommlp"}, mode="offline")``."""
+        kwargs: dict[str, Any] = {}
+        for key, value in sections.items():
+            current = getattr(self, key)
+            kwargs[key] = replace(current, **value) if isinstance(value, dict) else value
+        return replace(self, **kwargs)

@@ -1,0 +1,122 @@
+"""Rigid-body geometry: quaternions, rigid transforms, Kabsch–Umeyama (numpy and batched torch).
+
+All poses are ``world_from_cam`` style 4×4 matrices: ``p_world = T[:3, :3] @ p_cam + T[:3, 3]``.
+Quaternions are scalar-last ``(qx, qy, qz, qw)`` as in the TUM format.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def quat_xyzw_to_matrix(q_4: np.ndarray) -> np.ndarray:
+    """Unit quaternion(s) ``(..., 4)`` scalar-last → rotation matrices ``(..., 3, 3)``."""
+    q = np.asarray(q_4, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def matrix_to_quat_xyzw(R_33: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(3, 3)`` → unit quaternion ``(4,)`` scalar-last, ``qw >= 0``."""
+    R = np.asarray(R_33, dtype=np.float64)
+    tr = np.trace(R)
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def make_pose(R_33: np.ndarray, t_3: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R_33
+    T[:3, 3] = t_3
+    return T
+
+
+def invert_pose(T_44: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4×4 transform (``cam_from_world`` from ``world_from_cam``)."""
+    R, t = T_44[:3, :3], T_44[:3, 3]
+    return make_pose(R.T, -R.T @ t)
+
+
+def transform_points(T_44: np.ndarray, points_N3: np.ndarray) -> np.ndarray:
+    return points_N3 @ T_44[:3, :3].T + T_44[:3, 3]
+
+
+def rotation_angle_deg(R_33: np.ndarray) -> float:
+    """Angle of a rotation matrix in degrees."""
+    c = (np.trace(R_33) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def umeyama(src_N3: np.ndarray, dst_N3: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, float]:
+    """Least-squares similarity/rigid transform ``T`` with ``dst ≈ s R src + t`` (Umeyama 1991).
+
+    Returns ``(T_44, scale)``; ``scale`` is 1 when ``with_scale`` is False.
+    """
+    src = np.asarray(src_N3, dtype=np.float64)
+    dst = np.asarray(dst_N3, dtype=np.float64)
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = xd.T @ xs / len(src)
+    U, D, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    R = U @ S @ Vt
+    scale = 1.0
+    if with_scale:
+        var_s = (xs**2).sum() / len(src)
+        scale = float(np.trace(np.diag(D) @ S) / var_s)
+    t = mu_d - scale * R @ mu_s
+    return make_pose(R, t), scale
+
+
+def kabsch_batched(src_BN3: torch.Tensor, dst_BN3: torch.Tensor, weights_BN: torch.Tensor | None = None) -> torch.Tensor:
+    """Batched weighted Kabsch: rigid ``T_B44`` minimising ``Σ w ||R src + t - dst||²`` per batch.
+
+    ``src`` are points in the source frame (e.g. camera), ``dst`` in the target frame (world), so
+    the result is ``target_from_source``. Works on any device; reflections are corrected.
+    """
+    if weights_BN is None:
+        weights_BN = torch.ones(src_BN3.shape[:2], dtype=src_BN3.dtype, device=src_BN3.device)
+    w = weights_BN / weights_BN.sum(dim=1, keepdim=True).clamp_min(1e-12)
+    mu_s = (w[..., None] * src_BN3).sum(1)
+    mu_d = (w[..., None] * dst_BN3).sum(1)
+    xs = src_BN3 - mu_s[:, None]
+    xd = dst_BN3 - mu_d[:, None]
+    cov_B33 = torch.einsum("bn,bni,bnj->bij", w, xd, xs)
+    U, _, Vh = torch.linalg.svd(cov_B33)
+    det = torch.det(U @ Vh)
+    S = torch.ones(len(det), 3, dtype=src_BN3.dtype, device=src_BN3.device)
+    S[:, 2] = torch.sign(det) + (det == 0).to(det.dtype)
+    R = U @ (S[..., None] * Vh)
+    t = mu_d - torch.einsum("bij,bj->bi", R, mu_s)
+    T = torch.zeros(len(R), 4, 4, dtype=src_BN3.dtype, device=src_BN3.device)
+    T[:, :3, :3] = R
+    T[:, :3, 3] = t
+    T[:, 3, 3] = 1
+    return T

@@ -1,0 +1,87 @@
+"""Relocalization: RANSAC over 3-point Kabsch hypotheses, batched in torch (paper §3.3).
+
+Given local points ``y`` (camera frame) and the map's world points ``ỹ = M(f)`` of one frame, it
+draws ``H`` random triplets, solves each with Kabsch–Umeyama in one batched call, scores every
+hypothesis on all points at once (no Python loop over hypotheses), keeps the largest inlier
+ratio λ (residual distance < τ) and refines on the inliers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .config import RansacConfig
+from .geometry import kabsch_batched
+
+
+@dataclass(frozen=True)
+class RelocResult:
+    """Outcome of relocalizing one frame.
+
+    ``world_from_cam`` 4×4 (float64, metres); ``inlier_ratio`` λ in [0, 1]; ``inliers`` count;
+    ``num_points`` scored; ``success`` is False when λ or the inlier count is below the config's
+    minimum ("no pose found" is a result, not an exception).
+    """
+
+    success: bool
+    world_from_cam: np.ndarray
+    inlier_ratio: float
+    inliers: int
+    num_points: int
+
+
+def _failed(num_points: int) -> RelocResult:
+    return RelocResult(False, np.eye(4), 0.0, 0, num_points)
+
+
+def _gen_device(generator: torch.Generator | None) -> torch.device | str:
+    return generator.device if generator is not None else "cpu"
+
+
+def ransac_pose(
+    points_cam_N3: torch.Tensor,
+    points_world_N3: torch.Tensor,
+    config: RansacConfig,
+    generator: torch.Generator | None = None,
+    prior_world_from_cam: np.ndarray | None = None,
+) -> RelocResult:
+    """Robust ``world_from_cam`` from 3D–3D correspondences (same device, float32).
+
+    ``prior_world_from_cam`` (optional) joins the random hypotheses, so a pose that is still the
+    best explanation is kept rather than replaced by a worse random one.
+    """
+    n = int(points_cam_N3.shape[0])
+    if n < max(3, config.min_inliers):
+        return _failed(n)
+    dev = points_cam_N3.device
+    if n > config.max_points:
+        keep = torch.randperm(n, generator=generator, device=_gen_device(generator))[: config.max_points].to(dev)
+        points_cam_N3, points_world_N3 = points_cam_N3[keep], points_world_N3[keep]
+        n = config.max_points
+    h = config.hypotheses
+    idx = torch.randint(0, n, (h, 3), generator=generator, device=_gen_device(generator)).to(dev)
+    T = kabsch_batched(points_cam_N3[idx], points_world_N3[idx])  # (H, 4, 4)
+    if prior_world_from_cam is not None:
+        T = torch.cat([T, torch.as_tensor(prior_world_from_cam, dtype=T.dtype, device=dev)[None]])
+    thr2 = config.inlier_threshold_m**2
+    # residuals of every point under every hypothesis: (H, N)
+    pred = torch.einsum("hij,nj->hni", T[:, :3, :3], points_cam_N3) + T[:, None, :3, 3]
+    inl = ((pred - points_world_N3[None]).square().sum(-1) < thr2)
+    counts = inl.sum(1)
+    best = int(torch.argmax(counts))
+    mask = inl[best]
+    pose = T[best]
+    for _ in range(config.refine_iterations):
+        if int(mask.sum()) < 3:
+            break
+        pose = kabsch_batched(points_cam_N3[mask][None], points_world_N3[mask][None])[0]
+        res = (points_cam_N3 @ pose[:3, :3].T + pose[:3, 3] - points_world_N3).square().sum(-1)
+        mask = res < thr2
+    count = int(mask.sum())
+    ratio = count / n
+    pose_np = pose.double().cpu().numpy()
+    ok = count >= config.min_inliers and ratio >= config.min_inlier_ratio and bool(np.isfinite(pose_np).all())
+    return RelocResult(ok, pose_np, ratio, count, n)

@@ -1,0 +1,47 @@
+"""The RGB-D sequence interface shared by the TUM reader and the synthetic generator."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from .camera import Intrinsics, RGBDFrame
+from .trajectory import Trajectory
+
+
+class RGBDSequence(ABC):
+    """A finite, random-access RGB-D stream with known intrinsics.
+
+    ``timestamps_F`` are seconds (increasing). ``frame(i)`` decodes frame ``i`` on demand, so a
+    real-time consumer pays the decode cost only for the frames it takes. ``ground_truth`` is the
+    camera trajectory (``world_from_cam``) when known, else None.
+    """
+
+    name: str = "sequence"
+
+    @property
+    @abstractmethod
+    def intrinsics(self) -> Intrinsics: ...
+
+    @property
+    @abstractmethod
+    def timestamps_F(self) -> np.ndarray: ...
+
+    @abstractmethod
+    def frame(self, i: int) -> RGBDFrame: ...
+
+    @property
+    def ground_truth(self) -> Trajectory | None:
+        return None
+
+    def __len__(self) -> int:
+        return len(self.timestamps_F)
+
+    @property
+    def duration_s(self) -> float:
+        """Duration of the stream, one nominal frame interval included (the paper's convention)."""
+        t = self.timestamps_F
+        if len(t) < 2:
+            return 0.0
+        return float(t[-1] - t[0] + (t[-1] - t[0]) / (len(t) - 1))

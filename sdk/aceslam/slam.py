@@ -1,0 +1,208 @@
+"""The ACE-SLAM system: tracking by relocalization, keyframes, windowed map optimisation.
+
+One :class:`AceSlam` holds the map (an SCR head), the keyframes with their poses and inlier
+ratios, and the optimiser. It is driven from outside (see :mod:`aceslam.runner`):
+``insert(features)`` for each frame taken from the stream, ``cycle()`` for one optimisation cycle
+(window → relocalize → sample features → ``N_B`` map steps). In real-time mode the runner sets
+``poll`` so a cycle lets newly extracted frames in between its sub-steps (PTAM-style
+interruption by frame insertion).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .config import SlamConfig
+from .features import FrameFeatures
+from .heads import SceneHead, build_head
+from .ransac import RelocResult, ransac_pose
+from .timing import StageTimer
+from .window import feature_counts, select_window
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Keyframe:
+    """A frame whose pose is refined and whose features train the map (mutable by design)."""
+
+    features: FrameFeatures
+    world_from_cam: np.ndarray
+    inlier_ratio: float
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What the system emits for a frame as it is inserted (the online pose)."""
+
+    index: int
+    timestamp: float
+    world_from_cam: np.ndarray
+    inlier_ratio: float
+    inliers: int
+    success: bool
+    is_keyframe: bool
+
+
+class AceSlam:
+    def __init__(self, config: SlamConfig, descriptor_dim: int, device: torch.device) -> None:
+        self.config = config
+        self.device = device
+        self.head: SceneHead = build_head(descriptor_dim, config.head).to(device)
+        self.optimizer = _make_optimizer(self.head, config.mapping.learning_rate, device)
+        self.keyframes: list[Keyframe] = []
+        self.latest: Keyframe | None = None
+        self.timer = StageTimer()
+        self.rng = np.random.default_rng(config.seed)
+        self.generator = torch.Generator(device="cpu").manual_seed(config.seed)
+        self.poll: Callable[[], None] | None = None
+        self.map_steps_done = 0
+        self.samples_seen = 0
+        self._last_keyframe_t = -np.inf
+
+    @property
+    def initialized(self) -> bool:
+        return bool(self.keyframes)
+
+    # --- tracking -----------------------------------------------------------------------------
+
+    def relocalize(self, feats: FrameFeatures, prior_world_from_cam: np.ndarray | None = None) -> RelocResult:
+        """Pose of a frame against the current map, from scratch (``prior`` joins as a hypothesis)."""
+        cfg = self.config.ransac
+        desc, pts = feats.descriptors_ND, feats.points_cam_N3
+        if len(feats) > cfg.max_points:  # score a random subset: the MLP pass is the cost
+            keep = torch.randperm(len(feats), generator=self.generator)[: cfg.max_points].to(self.device)
+            desc, pts = desc[keep], pts[keep]
+        with torch.no_grad():
+            world = self.head(desc)
+        return ransac_pose(pts, world, cfg, self.generator, prior_world_from_cam)
+
+    def insert(self, feats: FrameFeatures) -> FrameResult:
+        """Take a new frame: relocalize it, decide whether it becomes a keyframe."""
+        if not self.initialized:
+            return self._bootstrap(feats)
+        with self.timer.stage("relocalize"):
+            prior = self.latest.world_from_cam if self.latest is not None else None
+            r = self.relocalize(feats, prior)
+        pose = r.world_from_cam if r.success else prior
+        mcfg = self.config.mapping
+        is_kf = (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s) or (
+            r.inlier_ratio < mcfg.keyframe_min_inlier_ratio
+        )
+        frame = Keyframe(feats, pose.copy(), r.inlier_ratio)
+        self.latest = frame
+        if is_kf:
+            self.keyframes.append(frame)
+            self._last_keyframe_t = feats.timestamp
+        return FrameResult(feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, is_kf)
+
+    def _bootstrap(self, feats: FrameFeatures) -> FrameResult:
+        """The first frame defines the world frame; the map is fitted to it before tracking."""
+        pose = np.eye(4)
+        self.head.set_bounds(feats.points_cam_N3.mean(0))
+        kf = Keyframe(feats, pose, 0.0)
+        self.keyframes.append(kf)
+        self.latest = kf
+        self._last_keyframe_t = feats.timestamp
+        with self.timer.stage("bootstrap"):
+            self._map_steps([kf], self.config.mapping.bootstrap_steps, poll=False)
+        return FrameResult(feats.index, feats.timestamp, pose, 1.0, len(feats), True, True)
+
+    # --- mapping ------------------------------------------------------------------------------
+
+    def cycle(self) -> None:
+        """One optimisation cycle: sample the window, relocalize it, then ``N_B`` map steps."""
+        if not self.initialized:
+            return
+        mcfg = self.config.mapping
+        with self.timer.stage("window_select"):
+            ratios = np.array([k.inlier_ratio for k in self.keyframes])
+            idx = select_window(ratios, mcfg.window_local, mcfg.window_global, mcfg.alpha, self.rng)
+            window = [self.keyframes[i] for i in idx]
+            if self.latest is not None and all(self.latest is not w for w in window):
+                window.append(self.latest)
+        for kf in window:
+            with self.timer.stage("window_relocalize"):
+                r = self.relocalize(kf.features, kf.world_from_cam)
+            if r.success:
+                kf.world_from_cam = r.world_from_cam
+            kf.inlier_ratio = r.inlier_ratio
+            self._poll()
+        self._map_steps(window, mcfg.steps_per_cycle, poll=True)
+
+    def _map_steps(self, frames: list[Keyframe], steps: int, poll: bool) -> None:
+        mcfg = self.config.mapping
+        with self.timer.stage("feature_sampling"):
+            desc, target = self._sample(frames, mcfg.batch_size * steps)
+        for s in range(steps):
+            with self.timer.stage("map_step"):
+                sl = slice(s * mcfg.batch_size, (s + 1) * mcfg.batch_size)
+                self._step(desc[sl], target[sl])
+            if poll:
+                self._poll()
+
+    def _sample(self, frames: list[Keyframe], total: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Draw ``total`` (descriptor, world target) pairs from ``frames`` with their poses fixed."""
+        sizes = np.array([len(f.features) for f in frames])
+        ratios = np.array([f.inlier_ratio for f in frames])
+        counts = feature_counts(sizes, ratios, total, self.config.mapping.beta, self.rng)
+        descs, targets = [], []
+        for f, c in zip(frames, counts):
+            if c == 0:
+                continue
+            i = torch.randint(0, len(f.features), (int(c),), generator=self.generator).to(self.device)
+            T = torch.as_tensor(f.world_from_cam, dtype=torch.float32, device=self.device)
+            descs.append(f.features.descriptors_ND[i])
+            targets.append(f.features.points_cam_N3[i] @ T[:3, :3].T + T[:3, 3])
+        desc, target = torch.cat(descs), torch.cat(targets)
+        perm = torch.randperm(len(desc), generator=self.generator).to(self.device)
+        return desc[perm], target[perm]
+
+    def _step(self, desc_BD: torch.Tensor, target_B3: torch.Tensor) -> None:
+        mcfg = self.config.mapping
+        pred = self.head(desc_BD)
+        if mcfg.loss == "huber":
+            loss = F.huber_loss(pred, target_B3, delta=mcfg.huber_delta_m, reduction="sum") / len(pred)
+        else:
+            loss = (pred - target_B3).square().sum(-1).mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.map_steps_done += 1
+        self.samples_seen += len(pred)
+
+    def _poll(self) -> None:
+        if self.poll is not None:
+            self.poll()
+
+    # --- evaluation ---------------------------------------------------------------------------
+
+    def final_keyframe_results(self) -> list[tuple[Keyframe, RelocResult]]:
+        """Every keyframe relocalized against the final map (the paper's evaluated trajectory)."""
+        out = []
+        for kf in self.keyframes:
+            r = self.relocalize(kf.features, kf.world_from_cam)
+            out.append((kf, r))
+        return out
+
+    def inlier_points(self, kf: Keyframe, world_from_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World coordinates predicted by the map for a keyframe's inlier features, and colours."""
+        with torch.no_grad():
+            world = self.head(kf.features.descriptors_ND)
+        T = torch.as_tensor(world_from_cam, dtype=torch.float32, device=self.device)
+        obs = kf.features.points_cam_N3 @ T[:3, :3].T + T[:3, 3]
+        mask = ((world - obs).square().sum(-1) < self.config.ransac.inlier_threshold_m**2).cpu().numpy()
+        return world.cpu().numpy()[mask], kf.features.colors_N3[mask]
+
+
+def _make_optimizer(head: torch.nn.Module, lr: float, device: torch.device) -> torch.optim.Optimizer:
+    try:  # the fused step is one kernel per parameter group instead of a loop over tensors
+        return torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.0, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=0.0)

@@ -1,0 +1,42 @@
+"""Per-stage wall-clock accounting (thread-safe), for summaries and the profiler."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+from typing import Iterator
+
+
+class StageTimer:
+    """Accumulates calls and milliseconds per named stage."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.total_ms: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.add(name, (time.perf_counter() - t0) * 1000.0)
+
+    def add(self, name: str, ms: float) -> None:
+        with self._lock:
+            self.total_ms[name] += ms
+            self.calls[name] += 1
+
+    def mean_ms(self, name: str) -> float | None:
+        c = self.calls.get(name, 0)
+        return self.total_ms[name] / c if c else None
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        with self._lock:
+            return {
+                k: {"calls": self.calls[k], "total_ms": round(v, 3), "ms_per_call": round(v / max(1, self.calls[k]), 3)}
+                for k, v in sorted(self.total_ms.items())
+            }
