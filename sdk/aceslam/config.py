@@ -60,9 +60,9 @@ class HeadConfig:
 class RansacConfig:
     """Relocalization by RANSAC over 3-point Kabsch hypotheses."""
 
-    hypotheses: int = 128  # H
+    hypotheses: int = 64  # H (the current pose joins as one more)
     inlier_threshold_m: float = 0.10  # τ, on the 3D residual distance
-    max_points: int = 2048  # features scored per frame (random subset when more)
+    max_points: int = 1024  # features scored per frame (random subset when more)
     refine_iterations: int = 2
     min_inliers: int = 12
     min_inlier_ratio: float = 0.10  # below this the result is success=False
@@ -76,16 +76,16 @@ class RansacConfig:
 class MappingConfig:
     """Keyframes, optimisation window, feature sampling and map optimisation (paper §3.3)."""
 
-    keyframe_interval_s: float = 0.25  # σ
-    keyframe_min_inlier_ratio: float = 0.5  # λ_min
-    window_local: int = 3  # W_L newest keyframes
-    window_global: int = 3  # W_G sampled older keyframes
+    keyframe_interval_s: float = 0.1  # σ
+    keyframe_min_inlier_ratio: float = 0.2  # λ_min
+    window_local: int = 2  # W_L newest keyframes
+    window_global: int = 2  # W_G sampled older keyframes
     alpha: float = 1.0  # window sampling: p ∝ 1/|P| + α(1-λ)
     beta: float = 1.0  # feature sampling: p ∝ uniform + β(1-λ)
-    batch_size: int = 1024  # B
-    steps_per_cycle: int = 4  # N_B
-    learning_rate: float = 3e-3
-    bootstrap_steps: int = 60  # map steps on the first frame before tracking starts
+    batch_size: int = 256  # B (small batches learn more per sample on CPU: measured)
+    steps_per_cycle: int = 16  # N_B
+    learning_rate: float = 1e-2
+    bootstrap_steps: int = 100  # map steps on the first frame before tracking starts
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
     loss: str = "l2"  # "l2" (paper) or "huber"
     huber_delta_m: float = 0.1

@@ -49,3 +49,96 @@ class ArtifactError(AceSlamError):
     """A map artifact is corrupt, truncated, tampered with, or of an unknown version."""
 
     code = "bad_artifact"
+
+
+class KeyFileError(InputError):
+    """A signing or public key file is missing, unreadable, not PEM, or not an Ed25519 key."""
+
+    code = "bad_key"
+
+
+# --- map artifact (.acemap) failures: one class, one stable code each (see docs/artifact.md) ---
+
+
+class ArtifactUnreadableError(ArtifactError):
+    """The artifact file cannot be read (missing, a folder, permission denied)."""
+
+    code = "artifact_unreadable"
+
+
+class ArtifactTruncatedError(ArtifactError):
+    """The data ends before a length field, the header, the tensor blob or the trailer does."""
+
+    code = "artifact_truncated"
+
+
+class ArtifactBadMagicError(ArtifactError):
+    """The data does not start with the ``.acemap`` magic bytes."""
+
+    code = "artifact_bad_magic"
+
+
+class ArtifactTooLargeError(ArtifactError):
+    """The file, the header, the trailer or the tensor count exceeds its limit."""
+
+    code = "artifact_too_large"
+
+
+class ArtifactMalformedError(ArtifactError):
+    """The byte layout is inconsistent (e.g. trailing bytes after the trailer)."""
+
+    code = "artifact_malformed"
+
+
+class ArtifactUnsignedError(ArtifactError):
+    """The artifact carries no signature and unsigned maps were not allowed."""
+
+    code = "artifact_unsigned"
+
+
+class ArtifactUnknownSignerError(ArtifactError):
+    """The artifact is signed by a key that is not among the trusted keys."""
+
+    code = "artifact_unknown_signer"
+
+
+class ArtifactBadSignatureError(ArtifactError):
+    """The signature trailer is malformed or does not verify with the signer's key."""
+
+    code = "artifact_bad_signature"
+
+
+class ArtifactDigestMismatchError(ArtifactError):
+    """The tensor blob does not hash to the header's ``tensors_sha256``."""
+
+    code = "artifact_digest_mismatch"
+
+
+class ArtifactBadHeaderError(ArtifactError):
+    """The header is not canonical JSON or a field is missing, unknown, or of the wrong type."""
+
+    code = "artifact_bad_header"
+
+
+class ArtifactUnsupportedVersionError(ArtifactError):
+    """The header's ``format_version`` is not one this SDK reads."""
+
+    code = "artifact_unsupported_version"
+
+
+class ArtifactBadTensorsError(ArtifactError):
+    """Tensor names, shapes or dtypes differ from what the header's head config implies."""
+
+    code = "artifact_bad_tensors"
+
+
+class ArtifactNonFiniteError(ArtifactError):
+    """A weight or buffer is NaN or infinite."""
+
+    code = "artifact_nonfinite"
+
+
+class ArtifactWriteError(ArtifactError):
+    """The artifact file cannot be written (folder missing and not creatable, disk full, ...)."""
+
+    code = "artifact_unwritable"

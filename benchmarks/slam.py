@@ -1,0 +1,136 @@
+"""SLAM benchmark: ATE, online ATE, RT-factor, % frames, per-stage ms and map size, with a peer.
+
+Runs the synthetic static and dynamic scenes and ../shared/data/{tum_fr1_rpy,bonn_crowd_head}
+(skipping what is absent), in both modes and with both heads, plus Open3D's frame-to-frame RGB-D
+odometry (hybrid term) on the same sequences when open3d is installed (``pip install
+'aceslam[bench]'``; needs libusb-1.0). Prints one table and writes JSON.
+
+    python benchmarks/slam.py [--modes realtime offline] [--heads trimlp hommlp] [--max-frames N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from aceslam.config import SlamConfig  # noqa: E402
+from aceslam.evaluation import ate_rmse  # noqa: E402
+from aceslam.maps import write_map_file  # noqa: E402
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.runner import run_slam  # noqa: E402
+from aceslam.synthetic import SyntheticSequence, preset  # noqa: E402
+from aceslam.tum import TumSequence  # noqa: E402
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def sequences(max_frames: int | None, names: list[str]):
+    n = max_frames or 300
+    makers = {
+        "synthetic-static": lambda: SyntheticSequence(preset("demo", num_frames=n, seed=7)),
+        "synthetic-dynamic": lambda: SyntheticSequence(preset("dynamic", num_frames=n, seed=8)),
+        "tum_fr1_rpy": lambda: TumSequence(SHARED / "tum_fr1_rpy", max_frames=max_frames),
+        "bonn_crowd_head": lambda: TumSequence(SHARED / "bonn_crowd_head", max_frames=max_frames),
+    }
+    for name in names:
+        if name.startswith(("tum", "bonn")) and not (SHARED / name).is_dir():
+            print(f"# skipping {name}: {SHARED / name} absent", file=sys.stderr)
+            continue
+        yield name, makers[name]()
+
+
+def materialise(name: str, seq, tmp: Path):
+    """Synthetic scenes are rendered to disk first, so every run decodes files like a real one."""
+    if not name.startswith("synthetic"):
+        return seq
+    from aceslam.tum import write_tum_sequence
+
+    return TumSequence(write_tum_sequence(seq, tmp / name))
+
+
+def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
+    cfg = preset_config(None).with_overrides(mode=mode, head={"kind": head}, seed=seed)
+    run = run_slam(seq, cfg)
+    gt = seq.ground_truth
+    t = run.timer.summary()
+    ms = lambda k: t[k]["ms_per_call"] if k in t else None  # noqa: E731
+    map_bytes = write_map_file(run, tmp / f"map-{mode}-{head}.acemap", None)
+    return {
+        "ate_m": ate_rmse(gt, run.keyframe_trajectory).rmse_m,
+        "online_ate_m": ate_rmse(gt, run.online_trajectory).rmse_m,
+        "rt_factor": run.rt_factor,
+        "frames_pct": 100.0 * run.frames_processed / run.frames_total,
+        "ms_features": ms("features"),
+        "ms_reloc": ms("relocalize"),
+        "ms_map_step": ms("map_step"),
+        "map_kb": map_bytes / 1024,
+        "keyframes": len(run.system.keyframes),
+        "wall_s": run.wall_s,
+    }
+
+
+def run_peer(seq) -> dict | None:
+    try:
+        from peers import run_open3d_odometry
+    except ImportError:
+        return None
+    try:
+        res = run_open3d_odometry(seq)
+    except ImportError as e:
+        print(f"# peer skipped: {e}", file=sys.stderr)
+        return None
+    return {"ate_m": ate_rmse(seq.ground_truth, res.trajectory).rmse_m, "ms_per_frame": res.ms_per_frame}
+
+
+def fmt(v, d=3):
+    return "-" if v is None else (f"{v:.{d}f}" if isinstance(v, float) else str(v))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--modes", nargs="+", default=["realtime", "offline"])
+    ap.add_argument("--heads", nargs="+", default=["trimlp", "hommlp"])
+    ap.add_argument("--sequences", nargs="+", default=["synthetic-static", "synthetic-dynamic", "tum_fr1_rpy", "bonn_crowd_head"])
+    ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument("--no-peer", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=Path("benchmarks/results/slam.json"))
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        for name, raw in sequences(args.max_frames, args.sequences):
+            seq = materialise(name, raw, tmp)
+            for mode in args.modes:
+                for head in args.heads:
+                    t0 = time.time()
+                    r = run_ours(seq, mode, head, args.seed, tmp)
+                    rows.append({"sequence": name, "method": f"ace-slam {head}", "mode": mode, **r})
+                    print(f"# {name} {mode} {head}: ATE {r['ate_m']:.4f} m ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+            if not args.no_peer:
+                p = run_peer(seq)
+                if p:
+                    rows.append({"sequence": name, "method": "open3d f2f hybrid", "mode": "every frame", "ate_m": p["ate_m"], "ms_per_frame": p["ms_per_frame"]})
+    hw = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, {'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'CPU only'}"
+    cols = ["sequence", "method", "mode", "ate_m", "online_ate_m", "rt_factor", "frames_pct", "ms_features", "ms_reloc", "ms_map_step", "ms_per_frame", "map_kb"]
+    print(f"\nhardware: {hw}\n")
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+    for r in rows:
+        print("| " + " | ".join(fmt(r.get(c), 1 if c in ("frames_pct", "map_kb") else 3) for c in cols) + " |")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({"hardware": hw, "rows": rows}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

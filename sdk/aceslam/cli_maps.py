@@ -1,0 +1,149 @@
+"""``aceslam`` commands about map files and keys: keys, sign, verify, inspect, relocalize."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+
+def add_map_commands(sub: argparse._SubParsersAction) -> None:
+    keys = sub.add_parser("keys", help="signing keys")
+    ksub = keys.add_subparsers(dest="keys_command", required=True)
+    gen = ksub.add_parser("generate", help="write DIR/signing_key.pem (0600) and DIR/signing_key.pub")
+    gen.add_argument("--out", type=Path, required=True)
+    gen.add_argument("--overwrite", action="store_true")
+
+    sign = sub.add_parser("sign", help="sign a map file with a private key")
+    sign.add_argument("map", type=Path)
+    sign.add_argument("--key", type=Path, required=True)
+
+    ver = sub.add_parser("verify", help="verify a map against trusted public keys (exit 3 when invalid)")
+    ver.add_argument("map", type=Path)
+    ver.add_argument("--trusted", type=Path, nargs="+", required=True, help=".pub files or folders of them")
+
+    ins = sub.add_parser("inspect", help="print a map's metadata as JSON (no weights)")
+    ins.add_argument("map", type=Path)
+    ins.add_argument("--trusted", type=Path, nargs="*", default=None)
+
+    rel = sub.add_parser("relocalize", help="relocalize every K-th frame of a TUM folder against a map")
+    rel.add_argument("--map", type=Path, required=True)
+    rel.add_argument("--tum", type=Path, required=True)
+    rel.add_argument("--out", type=Path, required=True)
+    rel.add_argument("--every", type=int, default=1)
+    rel.add_argument("--trusted", type=Path, nargs="*", default=None, help="trusted .pub files (default: your own key)")
+    rel.add_argument("--allow-unsigned", action="store_true", help="accept unsigned or unknown-signer maps")
+    rel.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
+    rel.add_argument("--max-frames", type=int, default=None)
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from .keys import generate_keypair, key_id, load_public_key
+
+    priv, pub = generate_keypair(args.out, overwrite=args.overwrite)
+    print(f"wrote {priv} (private, mode 0600) and {pub}; key id {key_id(load_public_key(pub))}")
+    return 0
+
+
+def cmd_sign(args: argparse.Namespace) -> int:
+    from .artifact import sign_file
+    from .keys import key_id, load_private_key
+
+    key = load_private_key(args.key)
+    art = sign_file(args.map, key)
+    print(f"signed {args.map} (map {art.map_id}) with key {key_id(key)}")
+    return 0
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from .artifact import verify_file
+    from .keys import load_trusted_keys
+
+    art = verify_file(args.map, load_trusted_keys(args.trusted))
+    print(f"valid: map {art.map_id} signed by {art.signer_key_id}")
+    return 0
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from .artifact import inspect_file
+    from .keys import load_trusted_keys
+
+    trusted = load_trusted_keys(args.trusted) if args.trusted else None
+    print(json.dumps(inspect_file(args.map, trusted), indent=2))
+    return 0
+
+
+def _own_public_keys() -> list[Path]:
+    from .keys import default_user_key
+
+    _, path, _ = default_user_key()
+    pub = Path(path).with_suffix(".pub")
+    return [pub] if pub.exists() else []
+
+
+def cmd_relocalize(args: argparse.Namespace) -> int:
+    from .evaluation import recall, relocalization_errors
+    from .maps import load_map
+    from .outputs import atomic_write_bytes
+    from .trajectory import poses_from_list, write_tum_trajectory
+    from .tum import TumSequence
+
+    if args.every < 1:
+        raise InputError("--every must be at least 1")
+    trusted = args.trusted if args.trusted else _own_public_keys()
+    scene_map = load_map(args.map, trusted, allow_unsigned=args.allow_unsigned, device=args.device)
+    seq = TumSequence(args.tum, max_frames=args.max_frames)
+    stamps, poses, ms = [], [], []
+    fails = 0
+    for i in range(0, len(seq), args.every):
+        frame = seq.frame(i)
+        t0 = time.perf_counter()
+        r = scene_map.relocalize(frame, seq.intrinsics)
+        ms.append((time.perf_counter() - t0) * 1000)
+        if r.success:
+            stamps.append(frame.timestamp)
+            poses.append(r.world_from_cam)
+        else:
+            fails += 1
+    args.out.mkdir(parents=True, exist_ok=True)
+    traj = poses_from_list(stamps, poses)
+    write_tum_trajectory(args.out / "poses.txt", traj)
+    queries = len(ms)
+    summary = {"map_id": scene_map.map_id, "queries": queries, "failed": fails, "ms_per_query": float(np.mean(ms)) if ms else None}
+    gt = seq.ground_truth
+    if gt is not None and queries:
+        # the map's world frame is its first frame's camera: express ground truth in that frame
+        te, re = _errors_in_map_frame(gt, traj, seq.timestamps_F[0], relocalization_errors)
+        te = np.concatenate([te, np.full(fails, np.inf)])
+        re = np.concatenate([re, np.full(fails, np.inf)])
+        summary.update(recall_5cm_5deg=recall(te, re, 0.05, 5.0), median_trans_err_m=float(np.median(te)), median_rot_err_deg=float(np.median(re)))
+    atomic_write_bytes(args.out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _errors_in_map_frame(gt, traj, t_first, relocalization_errors):
+    from .geometry import invert_pose
+    from .trajectory import Trajectory
+
+    first = gt.pose_near(float(t_first), 0.02)
+    if first is None:
+        raise InputError("ground truth has no pose at the first frame: cannot express it in the map frame")
+    inv = invert_pose(first)
+    gt_map = Trajectory(gt.timestamps_F, np.einsum("ij,fjk->fik", inv, gt.world_from_cam_F44))
+    return relocalization_errors(gt_map, traj)
+
+
+MAP_HANDLERS = {
+    "keys": cmd_keys,
+    "sign": cmd_sign,
+    "verify": cmd_verify,
+    "inspect": cmd_inspect,
+    "relocalize": cmd_relocalize,
+}

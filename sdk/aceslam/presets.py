@@ -1,0 +1,48 @@
+"""Named configuration presets for the hardware.
+
+* ``cpu-fast`` — the default on CPU: half-resolution features, small window, short cycles.
+* ``gpu`` — the default on CUDA: full-resolution features, larger batches and windows.
+* ``accurate`` — offline quality: full-resolution features, more map steps per frame.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+from .config import SlamConfig
+from .errors import ConfigError
+
+
+def cpu_fast() -> SlamConfig:
+    return SlamConfig(preset="cpu-fast")
+
+
+def gpu() -> SlamConfig:
+    return SlamConfig(preset="gpu", device="cuda").with_overrides(
+        features={"scale": 1.0, "num_threads": 1},
+        head={"hidden": 256},
+        ransac={"hypotheses": 256, "max_points": 4096},
+        mapping={"batch_size": 4096, "steps_per_cycle": 8, "window_local": 4, "window_global": 6},
+    )
+
+
+def accurate() -> SlamConfig:
+    return SlamConfig(preset="accurate", mode="offline").with_overrides(
+        features={"scale": 1.0},
+        mapping={"offline_cycles_per_frame": 4},
+    )
+
+
+PRESETS: dict[str, Callable[[], SlamConfig]] = {"cpu-fast": cpu_fast, "gpu": gpu, "accurate": accurate}
+
+
+def preset_config(name: str | None, device: str = "auto") -> SlamConfig:
+    """The preset ``name``, or the hardware default (``gpu`` on CUDA, ``cpu-fast`` otherwise)."""
+    if name is None:
+        cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
+        name = "gpu" if cuda else "cpu-fast"
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+    return PRESETS[name]()

@@ -1,0 +1,112 @@
+"""Writing a run's outputs: trajectories, map, point cloud, plot and ``summary.json``."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import InputError
+from .evaluation import ate_rmse
+from .outputs import atomic_write_bytes, plot_trajectory_png, write_ply
+from .runner import SlamRun
+from .sequence import RGBDSequence
+from .trajectory import Trajectory, write_tum_trajectory
+
+log = logging.getLogger(__name__)
+
+# stage names reported under "ms" (mean milliseconds per call)
+REPORTED_STAGES = ("decode", "features", "relocalize", "window_relocalize", "feature_sampling", "map_step", "cycle")
+
+MapWriter = Callable[[SlamRun, Path], int]  # writes the map file, returns its size in bytes
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    data: dict[str, Any]
+
+    def table(self) -> str:
+        """A short human-readable table of the headline numbers."""
+        d = self.data
+
+        def fmt(v: Any, unit: str = "", digits: int = 3) -> str:
+            return "n/a" if v is None else (f"{v:.{digits}f}{unit}" if isinstance(v, float) else f"{v}{unit}")
+
+        rows = [
+            ("sequence", d["sequence"]),
+            ("mode / head / features", f"{d['config']['mode']} / {d['config']['head']['kind']} / {d['config']['features']['kind']}"),
+            ("ATE RMSE, keyframes (m)", fmt(d["ate_rmse_m"], digits=4)),
+            ("ATE RMSE, online (m)", fmt(d["online_ate_rmse_m"], digits=4)),
+            ("frames processed", f"{d['frames_processed']} / {d['frames_total']} ({100 * d['frames_processed'] / max(1, d['frames_total']):.0f}%)"),
+            ("keyframes", str(d["keyframes"])),
+            ("RT-factor", fmt(d["rt_factor"], digits=2)),
+            ("equivalent FPS", fmt(d["fps_equivalent"], digits=1)),
+            ("ms features / reloc / map step", " / ".join(fmt(d["ms"].get(k), digits=1) for k in ("features", "relocalize", "map_step"))),
+            ("map size", f"{d['map_bytes'] / 1024:.0f} KB"),
+            ("device", d["device"]),
+        ]
+        w = max(len(k) for k, _ in rows)
+        return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
+
+
+def _ate_or_none(reference: Trajectory | None, estimate: Trajectory) -> float | None:
+    if reference is None or len(estimate) < 3:
+        return None
+    try:
+        return float(ate_rmse(reference, estimate).rmse_m)
+    except InputError as e:  # e.g. ground truth that does not overlap the frames
+        log.warning("ATE not computed: %s", e)
+        return None
+
+
+def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_writer: MapWriter) -> RunSummary:
+    """Write every output of a run into ``out_dir`` and return the summary."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    kf_traj, online_traj = run.keyframe_trajectory, run.online_trajectory
+    write_tum_trajectory(out_dir / "trajectory.txt", kf_traj)
+    write_tum_trajectory(out_dir / "online_trajectory.txt", online_traj)
+    map_bytes = map_writer(run, out_dir / "map.acemap")
+    points, colors = _inlier_cloud(run)
+    write_ply(out_dir / "points.ply", points, colors)
+    gt = sequence.ground_truth
+    plot_trajectory_png(out_dir / "trajectory.png", kf_traj, gt)
+    timer = run.timer.summary()
+    data = {
+        "sequence": sequence.name,
+        "ate_rmse_m": _ate_or_none(gt, kf_traj),
+        "online_ate_rmse_m": _ate_or_none(gt, online_traj),
+        "rt_factor": run.rt_factor,
+        "fps_equivalent": run.fps_equivalent,
+        "frames_total": run.frames_total,
+        "frames_processed": run.frames_processed,
+        "keyframes": len(run.system.keyframes),
+        "map_bytes": map_bytes,
+        "wall_s": run.wall_s,
+        "sequence_s": run.sequence_s,
+        "ms": {k: timer[k]["ms_per_call"] for k in REPORTED_STAGES if k in timer},
+        "stages": timer,
+        "map_steps": run.system.map_steps_done,
+        "samples_trained": run.system.samples_seen,
+        "mean_final_inlier_ratio": float(np.mean([r.inlier_ratio for _, r in run.final])) if run.final else None,
+        "preset": run.config.preset,
+        "config": run.config.to_dict(),
+        "device": run.device,
+        "extractor": {"id": run.extractor.extractor_id, "weights_sha256": run.extractor.weights_sha256},
+    }
+    atomic_write_bytes(out_dir / "summary.json", (json.dumps(data, indent=2) + "\n").encode())
+    return RunSummary(data)
+
+
+def _inlier_cloud(run: SlamRun) -> tuple[np.ndarray, np.ndarray]:
+    pts, cols = [], []
+    for kf, r in run.final:
+        p, c = run.system.inlier_points(kf, r.world_from_cam if r.success else kf.world_from_cam)
+        pts.append(p)
+        cols.append(c)
+    if not pts:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+    return np.concatenate(pts).astype(np.float32), np.concatenate(cols).astype(np.uint8)

@@ -1,0 +1,126 @@
+"""The CLI contract: outputs of ``aceslam run`` and one-line errors with exit 2 for bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aceslam.cli import main
+from aceslam.synthetic import SyntheticSequence, preset
+from aceslam.tum import write_tum_sequence
+
+SUMMARY_KEYS = {
+    "ate_rmse_m", "online_ate_rmse_m", "rt_factor", "fps_equivalent", "frames_total", "frames_processed",
+    "keyframes", "map_bytes", "wall_s", "sequence_s", "ms", "config", "device",
+}
+
+
+@pytest.fixture(scope="module")
+def small_tum(tmp_path_factory):
+    root = tmp_path_factory.mktemp("seq")
+    seq = SyntheticSequence(preset("demo", num_frames=20, width=320, height=240, fx=262.5, fy=262.5))
+    return write_tum_sequence(seq, root / "synthetic_small")
+
+
+def _run_cli(args, capsys):
+    code = main(args)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.slow
+def test_run_writes_every_output(small_tum, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, stdout, _ = _run_cli(
+        ["run", "--tum", str(small_tum), "--out", str(out), "--mode", "offline", "--feature-scale", "1.0", "--no-progress"],
+        capsys,
+    )
+    assert code == 0
+    for name in ("trajectory.txt", "online_trajectory.txt", "map.acemap", "points.ply", "trajectory.png", "summary.json"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["frames_total"] == summary["frames_processed"] == 20
+    assert summary["map_bytes"] == (out / "map.acemap").stat().st_size
+    assert summary["ate_rmse_m"] is not None and np.isfinite(summary["ate_rmse_m"])
+    assert {"features", "relocalize", "map_step"} <= set(summary["ms"])
+    assert "ATE RMSE" in stdout
+    lines = [l for l in (out / "online_trajectory.txt").read_text().splitlines() if not l.startswith("#")]
+    assert len(lines) == 20 and all(len(l.split()) == 8 for l in lines)
+
+
+def _assert_one_line_error(code, err, needle):
+    assert code == 2
+    lines = [l for l in err.strip().splitlines() if l]
+    assert len(lines) == 1 and lines[0].startswith("error:"), err
+    assert "Traceback" not in err
+    assert needle in lines[0], lines[0]
+
+
+def test_missing_folder(tmp_path, capsys):
+    code, _, err = _run_cli(["run", "--tum", str(tmp_path / "nope"), "--out", str(tmp_path / "o")], capsys)
+    _assert_one_line_error(code, err, "nope")
+
+
+def test_no_depth(small_tum, tmp_path, capsys):
+    bad = tmp_path / "nodepth"
+    bad.mkdir()
+    (bad / "rgb.txt").write_text((small_tum / "rgb.txt").read_text())
+    (bad / "camera.txt").write_text((small_tum / "camera.txt").read_text())
+    code, _, err = _run_cli(["run", "--tum", str(bad), "--out", str(tmp_path / "o")], capsys)
+    _assert_one_line_error(code, err, "depth")
+
+
+def test_empty_sequence(small_tum, tmp_path, capsys):
+    bad = tmp_path / "empty"
+    bad.mkdir()
+    for name in ("rgb.txt", "depth.txt"):
+        (bad / name).write_text("# nothing\n")
+    (bad / "camera.txt").write_text((small_tum / "camera.txt").read_text())
+    code, _, err = _run_cli(["run", "--tum", str(bad), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and err.startswith("error:") and "Traceback" not in err
+
+
+def test_unreadable_image(small_tum, tmp_path, capsys):
+    import shutil
+
+    bad = tmp_path / "corrupt"
+    shutil.copytree(small_tum, bad)
+    first_rgb = sorted((bad / "rgb").iterdir())[0]
+    first_rgb.write_bytes(b"not an image")
+    code, _, err = _run_cli(["run", "--tum", str(bad), "--out", str(tmp_path / "o"), "--no-progress"], capsys)
+    _assert_one_line_error(code, err, first_rgb.name)
+
+
+def test_mismatched_image_size(small_tum, tmp_path, capsys):
+    import shutil
+
+    import cv2
+
+    bad = tmp_path / "mismatch"
+    shutil.copytree(small_tum, bad)
+    first_depth = sorted((bad / "depth").iterdir())[0]
+    cv2.imwrite(str(first_depth), np.zeros((10, 10), np.uint16))
+    code, _, err = _run_cli(["run", "--tum", str(bad), "--out", str(tmp_path / "o"), "--no-progress"], capsys)
+    _assert_one_line_error(code, err, first_depth.name)
+
+
+def test_ace_without_weights(small_tum, tmp_path, capsys):
+    code, _, err = _run_cli(["run", "--tum", str(small_tum), "--out", str(tmp_path / "o"), "--features", "ace"], capsys)
+    _assert_one_line_error(code, err, "--ace-weights")
+
+
+def test_bad_max_frames(small_tum, tmp_path, capsys):
+    code, _, err = _run_cli(["run", "--tum", str(small_tum), "--out", str(tmp_path / "o"), "--max-frames", "0"], capsys)
+    _assert_one_line_error(code, err, "max-frames")
+
+
+def test_console_script_reports_errors_without_traceback(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "aceslam.cli", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.startswith("error:")

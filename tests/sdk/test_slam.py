@@ -1,0 +1,41 @@
+"""End-to-end SLAM on short synthetic sequences: real trajectories checked against ground truth."""
+
+import numpy as np
+import pytest
+
+from aceslam.config import SlamConfig
+from aceslam.evaluation import ate_rmse
+from aceslam.runner import run_slam
+from aceslam.synthetic import SyntheticSequence, preset
+
+pytestmark = pytest.mark.slow
+
+
+def _short_scene(**kw):
+    return SyntheticSequence(preset("demo", num_frames=60, width=320, height=240, fx=262.5, fy=262.5, **kw))
+
+
+def _offline(seed=0, **over):
+    return SlamConfig(mode="offline", seed=seed).with_overrides(features={"scale": 1.0}, **over)
+
+
+def test_offline_slam_tracks_a_synthetic_sequence():
+    seq = _short_scene()
+    run = run_slam(seq, _offline())
+    assert run.frames_processed == len(seq)
+    ate = ate_rmse(seq.ground_truth, run.keyframe_trajectory)
+    assert ate.num_pairs == len(run.system.keyframes) >= 5
+    assert ate.rmse_m < 0.05, ate.rmse_m
+    online = ate_rmse(seq.ground_truth, run.online_trajectory)
+    assert online.num_pairs == len(seq)
+    assert online.rmse_m < 0.10, online.rmse_m
+    # a map that does nothing would leave every point at the centre: check it explains the frames
+    assert np.mean([r.inlier_ratio for _, r in run.final]) > 0.3
+
+
+def test_offline_mode_is_deterministic_for_a_seed():
+    seq = SyntheticSequence(preset("demo", num_frames=12, width=320, height=240, fx=262.5, fy=262.5))
+    cfg = _offline(seed=3, mapping={"bootstrap_steps": 10})
+    a = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
+    b = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
+    assert np.array_equal(a, b)
