@@ -93,8 +93,6 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
 
     config = _config_from_args(args)
     key, key_note = signing_key_for(args.key)
-    if key_note:
-        print(key_note, file=sys.stderr)
     bar = _Progress(f"{config.mode} SLAM", len(sequence), not args.no_progress)
     try:
         run = run_slam(sequence, config, progress=bar)
@@ -103,6 +101,8 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
     summary = write_outputs(run, sequence, args.out, lambda r, path: write_map_file(r, path, key))
     print(summary.table())
     print(f"outputs written to {args.out}")
+    if key_note:  # after the run, so an input error stays a one-line message
+        print(key_note, file=sys.stderr)
     return 0
 
 

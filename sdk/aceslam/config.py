@@ -106,6 +106,9 @@ class SlamConfig:
     ransac: RansacConfig = field(default_factory=RansacConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)
     mode: str = "realtime"
+    # real time on a weak CPU: take at most this many frames per second from the camera (0 = as
+    # many as extraction keeps up with), so tracking leaves time for mapping
+    realtime_max_fps: float = 10.0
     device: str = "auto"
     seed: int = 0
     preset: str = "default"

@@ -186,15 +186,22 @@ def _run_realtime(sequence, extractor, system, timer, progress):
     online: list[FrameResult] = []
     start = time.perf_counter()
 
+    max_fps = system.config.realtime_max_fps
+    min_interval = 1.0 / max_fps if max_fps > 0 else 0.0
+
     def camera_and_extraction() -> None:
-        last = -1
+        last, last_taken_at = -1, -np.inf
         try:
             while last < len(rel) - 1:
                 now = time.perf_counter() - start
+                if now - last_taken_at < min_interval and rel[-1] > now:
+                    time.sleep(min_interval - (now - last_taken_at))
+                    continue
                 newest = int(np.searchsorted(rel, now, side="right")) - 1
                 if newest <= last:
                     time.sleep(max(0.0, min(rel[last + 1] - now, 0.05)))
                     continue
+                last_taken_at = now
                 mailbox.put(_extract(sequence, extractor, newest, timer))
                 last = newest
                 if progress:
