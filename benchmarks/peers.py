@@ -41,7 +41,7 @@ class PeerResult:
 def _import_open3d():
     try:
         import open3d as o3d  # noqa: PLC0415 - optional, heavy dependency
-    except ImportError as e:  # also OSError-like "libusb-1.0.so.0: cannot open shared object file"
+    except (ImportError, OSError) as e:  # e.g. "libusb-1.0.so.0: cannot open shared object file"
         raise ImportError(
             "the Open3D peer needs open3d: pip install 'aceslam[bench]' (open3d>=0.18). Its Linux "
             "wheels also need the system library libusb-1.0 (Debian/Ubuntu: "

@@ -87,7 +87,7 @@ class MappingConfig:
     learning_rate: float = 1e-2
     bootstrap_steps: int = 100  # map steps on the first frame before tracking starts
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
-    loss: str = "l2"  # "l2" (paper) or "huber"
+    loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
 
     def __post_init__(self) -> None:

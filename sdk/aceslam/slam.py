@@ -92,11 +92,14 @@ class AceSlam:
             r = self.relocalize(feats, prior)
         pose = r.world_from_cam if r.success else prior
         mcfg = self.config.mapping
-        is_kf = (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s) or (
-            r.inlier_ratio < mcfg.keyframe_min_inlier_ratio
+        is_kf = r.success and (
+            (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s)
+            or (r.inlier_ratio < mcfg.keyframe_min_inlier_ratio)
         )
         frame = Keyframe(feats, pose.copy(), r.inlier_ratio)
-        self.latest = frame
+        if r.success:
+            # a frame that could not be localized must not train the map: its pose is a guess
+            self.latest = frame
         if is_kf:
             self.keyframes.append(frame)
             self._last_keyframe_t = feats.timestamp
