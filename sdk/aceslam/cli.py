@@ -26,15 +26,19 @@ class _Progress:
     """A tqdm bar on stderr fed with (done, total) callbacks from any thread."""
 
     def __init__(self, desc: str, total: int, enabled: bool) -> None:
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, disable=not enabled, leave=False)
+        self.desc, self.total, self.enabled = desc, total, enabled
+        self.bar = None  # created at the first frame, so set-up errors stay one-line messages
 
     def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=self.desc, unit="frame", file=sys.stderr, disable=not self.enabled, leave=False)
         self.bar.update(done - self.bar.n)
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 def _slam_args(p: argparse.ArgumentParser) -> None:

@@ -85,7 +85,7 @@ class MappingConfig:
     batch_size: int = 256  # B (small batches learn more per sample on CPU: measured)
     steps_per_cycle: int = 16  # N_B
     learning_rate: float = 1e-2
-    bootstrap_steps: int = 100  # map steps on the first frame before tracking starts
+    bootstrap_steps: int = 40  # map steps on the first frame (real time: frames are skipped meanwhile)
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
