@@ -24,6 +24,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from aceslam.config import SlamConfig  # noqa: E402
+from aceslam.errors import InputError  # noqa: E402
 from aceslam.evaluation import ate_rmse  # noqa: E402
 from aceslam.maps import write_map_file  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
@@ -66,8 +67,8 @@ def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
     ms = lambda k: t[k]["ms_per_call"] if k in t else None  # noqa: E731
     map_bytes = write_map_file(run, tmp / f"map-{mode}-{head}.acemap", None)
     return {
-        "ate_m": ate_rmse(gt, run.keyframe_trajectory).rmse_m,
-        "online_ate_m": ate_rmse(gt, run.online_trajectory).rmse_m,
+        "ate_m": _ate(gt, run.keyframe_trajectory),
+        "online_ate_m": _ate(gt, run.online_trajectory),
         "rt_factor": run.rt_factor,
         "frames_pct": 100.0 * run.frames_processed / run.frames_total,
         "ms_features": ms("features"),
@@ -77,6 +78,14 @@ def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
         "keyframes": len(run.system.keyframes),
         "wall_s": run.wall_s,
     }
+
+
+def _ate(gt, traj) -> float | None:
+    """ATE, or None when tracking was lost so early that fewer than 3 poses exist."""
+    try:
+        return ate_rmse(gt, traj).rmse_m
+    except InputError:
+        return None
 
 
 def run_peer(seq) -> dict | None:
@@ -116,10 +125,11 @@ def main() -> None:
                     t0 = time.time()
                     r = run_ours(seq, mode, head, args.seed, tmp)
                     rows.append({"sequence": name, "method": f"ace-slam {head}", "mode": mode, **r})
-                    print(f"# {name} {mode} {head}: ATE {r['ate_m']:.4f} m ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+                    print(f"# {name} {mode} {head}: {json.dumps(r)} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
             if not args.no_peer:
                 p = run_peer(seq)
                 if p:
+                    print(f"# {name} open3d: {json.dumps(p)}", file=sys.stderr, flush=True)
                     rows.append({"sequence": name, "method": "open3d f2f hybrid", "mode": "every frame", "ate_m": p["ate_m"], "ms_per_frame": p["ms_per_frame"]})
     hw = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, {'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'CPU only'}"
     cols = ["sequence", "method", "mode", "ate_m", "online_ate_m", "rt_factor", "frames_pct", "ms_features", "ms_reloc", "ms_map_step", "ms_per_frame", "map_kb"]

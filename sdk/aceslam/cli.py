@@ -116,7 +116,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     args.out = args.out or Path("aceslam-demo")
     scene = SyntheticSequence(preset(args.scene, seed=args.seed))
-    seq_dir = args.out / "sequence"
+    seq_dir = args.out / scene.name  # the rendered frames, in TUM layout (reusable with `run --tum`)
     n = len(scene) if args.max_frames is None else min(args.max_frames, len(scene))
     print(f"rendering {n} frames of the synthetic scene {scene.name!r} into {seq_dir}", file=sys.stderr)
     write_tum_sequence(scene, seq_dir, max_frames=n)

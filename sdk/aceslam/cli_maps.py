@@ -115,11 +115,18 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
     traj = poses_from_list(stamps, poses)
     write_tum_trajectory(args.out / "poses.txt", traj)
     queries = len(ms)
-    summary = {"map_id": scene_map.map_id, "queries": queries, "failed": fails, "ms_per_query": float(np.mean(ms)) if ms else None}
+    summary = {
+        "map_id": scene_map.map_id,
+        "queries": queries,
+        "failed": fails,
+        "ms_per_query": float(np.mean(ms)) if ms else None,
+        "pose_alignment": "SE(3) Umeyama of the relocalized poses to the ground truth",
+    }
     gt = seq.ground_truth
-    if gt is not None and queries:
-        # the map's world frame is its first frame's camera: express ground truth in that frame
-        te, re = _errors_in_map_frame(gt, traj, seq.timestamps_F[0], relocalization_errors)
+    if gt is not None and len(traj) >= 3:
+        # the map's world frame is arbitrary (its first camera): align the relocalized poses to
+        # the ground truth with one rigid SE(3) transform, then compare pose by pose
+        te, re = _aligned_errors(gt, traj, relocalization_errors)
         te = np.concatenate([te, np.full(fails, np.inf)])
         re = np.concatenate([re, np.full(fails, np.inf)])
         summary.update(recall_5cm_5deg=recall(te, re, 0.05, 5.0), median_trans_err_m=float(np.median(te)), median_rot_err_deg=float(np.median(re)))
@@ -128,16 +135,11 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
     return 0
 
 
-def _errors_in_map_frame(gt, traj, t_first, relocalization_errors):
-    from .geometry import invert_pose
-    from .trajectory import Trajectory
+def _aligned_errors(gt, traj, relocalization_errors):
+    from .evaluation import ate_rmse
 
-    first = gt.pose_near(float(t_first), 0.02)
-    if first is None:
-        raise InputError("ground truth has no pose at the first frame: cannot express it in the map frame")
-    inv = invert_pose(first)
-    gt_map = Trajectory(gt.timestamps_F, np.einsum("ij,fjk->fik", inv, gt.world_from_cam_F44))
-    return relocalization_errors(gt_map, traj)
+    aligned = ate_rmse(gt, traj).aligned_estimate
+    return relocalization_errors(gt, aligned)
 
 
 MAP_HANDLERS = {
