@@ -133,7 +133,7 @@ class AceSlam:
         for kf in window:
             with self.timer.stage("window_relocalize"):
                 r = self.relocalize(kf.features, kf.world_from_cam)
-            if r.success and kf is not self.keyframes[0]:  # the first keyframe fixes the world frame
+            if r.success:
                 kf.world_from_cam = r.world_from_cam
             kf.inlier_ratio = r.inlier_ratio
             self._poll()
