@@ -85,6 +85,9 @@ class MappingConfig:
     batch_size: int = 256  # B (small batches learn more per sample on CPU: measured)
     steps_per_cycle: int = 16  # N_B
     learning_rate: float = 1e-2
+    # after this many consecutive frames that fail to relocalize, the next one is taken anyway as
+    # a keyframe at the last pose (low λ, so the window favours it): lost tracking recovers
+    max_consecutive_failures: int = 3
     bootstrap_steps: int = 40  # map steps on the first frame (real time: frames are skipped meanwhile)
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)

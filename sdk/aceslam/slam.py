@@ -65,6 +65,7 @@ class AceSlam:
         self.map_steps_done = 0
         self.samples_seen = 0
         self._last_keyframe_t = -np.inf
+        self._failures = 0  # consecutive frames that failed to relocalize
 
     @property
     def initialized(self) -> bool:
@@ -92,13 +93,17 @@ class AceSlam:
             r = self.relocalize(feats, prior)
         pose = r.world_from_cam if r.success else prior
         mcfg = self.config.mapping
-        is_kf = r.success and (
+        self._failures = 0 if r.success else self._failures + 1
+        # a frame that could not be localized must not train the map (its pose is a guess),
+        # unless tracking has been lost for a while: then the guess is all there is
+        usable = r.success or self._failures > mcfg.max_consecutive_failures
+        is_kf = usable and (
             (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s)
             or (r.inlier_ratio < mcfg.keyframe_min_inlier_ratio)
         )
         frame = Keyframe(feats, pose.copy(), r.inlier_ratio)
-        if r.success:
-            # a frame that could not be localized must not train the map: its pose is a guess
+        if usable:
+            self._failures = 0
             self.latest = frame
         if is_kf:
             self.keyframes.append(frame)
