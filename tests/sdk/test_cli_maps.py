@@ -1,0 +1,94 @@
+"""``aceslam keys / sign / verify / inspect / relocalize`` as a user runs them, good and bad input."""
+
+import json
+
+import pytest
+import torch
+
+from aceslam.artifact import build_artifact, save_map
+from aceslam.cli import main
+from aceslam.config import HeadConfig
+from aceslam.features import XFeatDense, _xfeat_weights_path, sha256_file
+from aceslam.heads import build_head
+from aceslam.keys import load_private_key
+from aceslam.synthetic import SyntheticSequence, preset
+from aceslam.tum import write_tum_sequence
+
+
+@pytest.fixture()
+def keys_dir(tmp_path, capsys):
+    assert main(["keys", "generate", "--out", str(tmp_path / "keys")]) == 0
+    capsys.readouterr()
+    return tmp_path / "keys"
+
+
+def _map_file(path, key_path, extractor_id=XFeatDense.extractor_id):
+    torch.manual_seed(0)
+    head = build_head(64, HeadConfig(hidden=32, layers=2, grid=8))
+    art = build_artifact(head, extractor_id, sha256_file(_xfeat_weights_path()), 64, {"feature_scale": 0.5})
+    save_map(path, art, load_private_key(key_path) if key_path else None)
+    return path
+
+
+def _one_line(err):
+    lines = [l for l in err.strip().splitlines() if l]
+    assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in err, err
+    return lines[0]
+
+
+def test_keys_generate_writes_private_0600_and_public(keys_dir):
+    assert (keys_dir / "signing_key.pem").stat().st_mode & 0o777 == 0o600
+    assert (keys_dir / "signing_key.pub").is_file()
+
+
+def test_verify_valid_tampered_and_untrusted(keys_dir, tmp_path, capsys):
+    m = _map_file(tmp_path / "m.acemap", keys_dir / "signing_key.pem")
+    assert main(["verify", str(m), "--trusted", str(keys_dir / "signing_key.pub")]) == 0
+    capsys.readouterr()
+    data = bytearray(m.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    bad = tmp_path / "tampered.acemap"
+    bad.write_bytes(bytes(data))
+    assert main(["verify", str(bad), "--trusted", str(keys_dir / "signing_key.pub")]) == 3
+    _one_line(capsys.readouterr().err)
+    assert main(["keys", "generate", "--out", str(tmp_path / "other")]) == 0
+    capsys.readouterr()
+    assert main(["verify", str(m), "--trusted", str(tmp_path / "other" / "signing_key.pub")]) == 3
+    _one_line(capsys.readouterr().err)
+
+
+def test_sign_then_inspect(keys_dir, tmp_path, capsys):
+    m = _map_file(tmp_path / "u.acemap", None)
+    assert main(["verify", str(m), "--trusted", str(keys_dir / "signing_key.pub")]) == 3  # unsigned
+    capsys.readouterr()
+    assert main(["sign", str(m), "--key", str(keys_dir / "signing_key.pem")]) == 0
+    assert main(["verify", str(m), "--trusted", str(keys_dir / "signing_key.pub")]) == 0
+    capsys.readouterr()
+    assert main(["inspect", str(m)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["header"]["extractor"]["id"] == "xfeat-dense"
+
+
+def test_relocalize_rejects_garbage_and_wrong_extractor(keys_dir, tmp_path, capsys):
+    seq = write_tum_sequence(SyntheticSequence(preset("tiny")), tmp_path / "seq", max_frames=4)
+    junk = tmp_path / "junk.acemap"
+    junk.write_bytes(b"definitely not a map")
+    args = ["relocalize", "--tum", str(seq), "--out", str(tmp_path / "o"), "--trusted", str(keys_dir / "signing_key.pub")]
+    assert main(args + ["--map", str(junk)]) == 2
+    _one_line(capsys.readouterr().err)
+    # a valid, signed map trained with another extractor: refused before any query
+    wrong = _map_file(tmp_path / "w.acemap", keys_dir / "signing_key.pem", extractor_id="ace-encoder")
+    assert main(args + ["--map", str(wrong)]) == 2
+    _one_line(capsys.readouterr().err)
+
+
+def test_relocalize_runs_and_reports(keys_dir, tmp_path, capsys):
+    seq = write_tum_sequence(SyntheticSequence(preset("tiny")), tmp_path / "seq", max_frames=6)
+    m = _map_file(tmp_path / "m.acemap", keys_dir / "signing_key.pem")
+    out = tmp_path / "o"
+    code = main(["relocalize", "--map", str(m), "--tum", str(seq), "--out", str(out), "--every", "2",
+                 "--trusted", str(keys_dir / "signing_key.pub")])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["queries"] == 3 and summary["ms_per_query"] > 0
+    assert (out / "poses.txt").is_file()
