@@ -18,12 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from aceslam.config import SlamConfig  # noqa: E402
 from aceslam.errors import InputError  # noqa: E402
 from aceslam.evaluation import ate_rmse  # noqa: E402
 from aceslam.maps import write_map_file  # noqa: E402

@@ -28,10 +28,8 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import re
 import struct
-import tempfile
 import uuid
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -46,6 +44,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 
 from . import __version__
 from .config import HEAD_KINDS, HeadConfig
+from .fileio import atomic_write_bytes, read_bounded
 from .errors import (
     ArtifactBadHeaderError,
     ArtifactBadMagicError,
@@ -390,32 +389,9 @@ def serialize(artifact: MapArtifact, signing_key: Ed25519PrivateKey | None) -> b
 
 def _atomic_write(path: Path, data: bytes) -> None:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        atomic_write_bytes(path, data)
     except OSError as e:
         raise ArtifactWriteError(f"cannot write map {path}: {e.strerror or e}") from None
-    try:
-        os.fchmod(fd, 0o644)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        raise ArtifactWriteError(f"cannot write map {path}: {e.strerror or e}") from None
-    finally:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-    try:
-        dfd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
 
 
 def save_map(path: str | Path, artifact: MapArtifact, signing_key: Ed25519PrivateKey | None) -> Path:
@@ -823,21 +799,7 @@ def parse(
 
 
 def _read_file(path: str | Path) -> bytes:
-    p = Path(path)
-    try:
-        if p.is_dir():
-            raise ArtifactUnreadableError(f"map {p} is a folder, not a file")
-        with open(p, "rb") as f:
-            data = f.read(MAX_FILE_BYTES + 1)
-    except ArtifactError:
-        raise
-    except FileNotFoundError:
-        raise ArtifactUnreadableError(f"map file {p} not found") from None
-    except OSError as e:
-        raise ArtifactUnreadableError(f"cannot read map {p}: {e.strerror or e}") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise ArtifactTooLargeError(f"map {p} is larger than the {MAX_FILE_BYTES}-byte limit")
-    return data
+    return read_bounded(path, MAX_FILE_BYTES, "map", ArtifactUnreadableError, ArtifactTooLargeError)
 
 
 def load_map_file(

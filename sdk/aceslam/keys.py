@@ -20,6 +20,7 @@ from pathlib import Path
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
+from .fileio import read_bounded
 from .errors import KeyFileError
 
 PRIVATE_KEY_NAME = "signing_key.pem"
@@ -128,21 +129,7 @@ def generate_keypair(out_dir: str | Path, *, overwrite: bool = False) -> tuple[P
 
 
 def _read_key_file(path: str | Path, what: str) -> tuple[Path, bytes]:
-    p = Path(path).expanduser()
-    try:
-        if p.is_dir():
-            raise KeyFileError(f"{what} {p} is a folder, not a key file")
-        with open(p, "rb") as f:
-            data = f.read(MAX_KEY_FILE_BYTES + 1)
-    except KeyFileError:
-        raise
-    except FileNotFoundError:
-        raise KeyFileError(f"{what} {p} not found") from None
-    except OSError as e:
-        raise KeyFileError(f"cannot read {what} {p}: {e.strerror or e}") from None
-    if len(data) > MAX_KEY_FILE_BYTES:
-        raise KeyFileError(f"{what} {p} is too large to be a key file")
-    return p, data
+    return Path(path).expanduser(), read_bounded(path, MAX_KEY_FILE_BYTES, what, KeyFileError)
 
 
 def load_private_key(path: str | Path) -> Ed25519PrivateKey:

@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from .fileio import atomic_write_bytes  # noqa: F401  (re-exported: writers import it from here)
 from .errors import InputError
 from .evaluation import ate_rmse
 from .trajectory import Trajectory
@@ -28,25 +27,6 @@ _AXIS_NAMES = "xyz"
 _REF_BGR = (90, 90, 90)
 _EST_BGR = (40, 110, 230)
 _TEXT_BGR = (20, 20, 20)
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs are ordinary files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # -- PLY ------------------------------------------------------------------------------------------
