@@ -1,0 +1,1 @@
+"""ACE-SLAM relocalization server (FastAPI): signed maps, pose queries, SLAM sessions."""
