@@ -41,6 +41,15 @@ def add_map_commands(sub: argparse._SubParsersAction) -> None:
     rel.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     rel.add_argument("--max-frames", type=int, default=None)
 
+    onx = sub.add_parser("export-onnx", help="write the feature extractor (and a map's head) as ONNX")
+    onx.add_argument("--out", type=Path, required=True)
+    onx.add_argument("--map", type=Path, default=None, help="also export this map's head; its extractor is used")
+    onx.add_argument("--trusted", type=Path, nargs="*", default=None, help="trusted .pub files (default: your own key)")
+    onx.add_argument("--allow-unsigned", action="store_true", help="accept unsigned or unknown-signer maps")
+    onx.add_argument("--features", choices=("xfeat", "ace"), default="xfeat", help="extractor when no --map is given")
+    onx.add_argument("--ace-weights", type=Path, default=None)
+    onx.add_argument("--feature-scale", type=float, default=None, help="resize factor recorded for the device")
+
 
 def cmd_keys(args: argparse.Namespace) -> int:
     from .keys import generate_keypair, key_id, load_public_key
@@ -141,10 +150,39 @@ def _aligned_errors(gt, traj, relocalization_errors):
     return relocalization_errors(gt, aligned)
 
 
+def cmd_export_onnx(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from .config import FeatureConfig
+    from .maps import load_map
+    from .onnx_export import export_extractor, export_head
+
+    scene_map = None
+    if args.map is not None:
+        trusted = args.trusted if args.trusted else _own_public_keys()
+        scene_map = load_map(args.map, trusted, allow_unsigned=args.allow_unsigned, device="cpu")
+        config = scene_map.feature_config
+    else:
+        config = FeatureConfig(kind=args.features)
+    if args.ace_weights is not None:
+        config = replace(config, ace_weights=str(args.ace_weights))
+    if args.feature_scale is not None:
+        config = replace(config, scale=args.feature_scale)
+    model, info = export_extractor(args.out, config)
+    print(f"wrote {model} (extractor {info.extractor_id}, onnx sha256 {info.onnx_sha256})")
+    if scene_map is not None:
+        from .artifact import check_extractor
+
+        check_extractor(scene_map.artifact, info.extractor_id, info.weights_sha256, info.descriptor_dim)
+        print(f"wrote {export_head(args.out, scene_map.artifact)} (map {scene_map.map_id})")
+    return 0
+
+
 MAP_HANDLERS = {
     "keys": cmd_keys,
     "sign": cmd_sign,
     "verify": cmd_verify,
     "inspect": cmd_inspect,
     "relocalize": cmd_relocalize,
+    "export-onnx": cmd_export_onnx,
 }

@@ -162,18 +162,27 @@ class _XFeatBase(FeatureExtractor):
         return n.block_fusion(x3 + x4 + x5)
 
 
+def _cell_centres(gh: int, gw: int, device: torch.device) -> torch.Tensor:
+    """Pixel (x, y) of every 8×8 cell centre, row-major ``(gh*gw, 2)`` (in the resized image)."""
+    ys, xs = torch.meshgrid(torch.arange(gh, device=device), torch.arange(gw, device=device), indexing="ij")
+    return torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1).float() * 8 + 3.5
+
+
 class XFeatDense(_XFeatBase):
     extractor_id = "xfeat-dense"
 
+    def descriptor_map(self, gray_11HW: torch.Tensor) -> torch.Tensor:
+        """Grayscale [0, 1] ``(1, 1, H, W)``, H and W multiples of 8 → unit descriptors ``(1, 64, H/8, W/8)``.
+
+        This is exactly what ``aceslam export-onnx`` writes as the extractor model.
+        """
+        return F.normalize(self._backbone(gray_11HW), dim=1)
+
     def _describe(self, gray_11HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h, w = gray_11HW.shape[-2:]
-        gray_11HW = gray_11HW[..., : h - h % 8, : w - w % 8]
-        feats = self._backbone(gray_11HW)[0]  # (64, h/8, w/8)
+        feats = self.descriptor_map(gray_11HW[..., : h - h % 8, : w - w % 8])[0]  # (64, h/8, w/8)
         d, gh, gw = feats.shape
-        desc = F.normalize(feats.reshape(d, -1).T, dim=1)
-        ys, xs = torch.meshgrid(torch.arange(gh, device=feats.device), torch.arange(gw, device=feats.device), indexing="ij")
-        pix = torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1).float() * 8 + 3.5  # cell centres
-        return desc, pix
+        return feats.reshape(d, -1).T, _cell_centres(gh, gw, feats.device)
 
 
 class XFeatSparse(_XFeatBase):
@@ -255,14 +264,15 @@ class AceEncoder(FeatureExtractor):
             raise FeatureError(f"{path} is not an ACE encoder state dict: {str(e).splitlines()[0]}") from None
         self.weights_sha256 = sha256_file(path)
 
+    def descriptor_map(self, gray_11HW: torch.Tensor) -> torch.Tensor:
+        """Grayscale [0, 1] ``(1, 1, H, W)``, H and W multiples of 8 → descriptors ``(1, 512, H/8, W/8)``."""
+        return self.net((gray_11HW - 0.4) / 0.25)  # ACE's grayscale normalisation
+
     def _describe(self, gray_11HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h, w = gray_11HW.shape[-2:]
-        x = (gray_11HW[..., : h - h % 8, : w - w % 8] - 0.4) / 0.25  # ACE's grayscale normalisation
-        feats = self.net(x)[0]
+        feats = self.descriptor_map(gray_11HW[..., : h - h % 8, : w - w % 8])[0]
         d, gh, gw = feats.shape
-        ys, xs = torch.meshgrid(torch.arange(gh, device=feats.device), torch.arange(gw, device=feats.device), indexing="ij")
-        pix = torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1).float() * 8 + 3.5
-        return feats.reshape(d, -1).T, pix
+        return feats.reshape(d, -1).T, _cell_centres(gh, gw, feats.device)
 
 
 _EXTRACTORS = {"xfeat": XFeatDense, "xfeat-sparse": XFeatSparse, "ace": AceEncoder}
