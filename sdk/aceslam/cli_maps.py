@@ -96,7 +96,7 @@ def _own_public_keys() -> list[Path]:
 
 
 def cmd_relocalize(args: argparse.Namespace) -> int:
-    from .evaluation import recall, relocalization_errors
+    from .evaluation import pose_aligned_errors, recall
     from .maps import load_map
     from .outputs import atomic_write_bytes
     from .trajectory import poses_from_list, write_tum_trajectory
@@ -128,26 +128,19 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
         "queries": queries,
         "failed": fails,
         "ms_per_query": float(np.mean(ms)) if ms else None,
-        "pose_alignment": "SE(3) Umeyama of the relocalized poses to the ground truth",
+        "pose_alignment": "one rigid transform map->ground truth fitted to the relocalized poses (orientations, then positions)",
     }
     gt = seq.ground_truth
     if gt is not None and len(traj) >= 3:
         # the map's world frame is arbitrary (its first camera): align the relocalized poses to
         # the ground truth with one rigid SE(3) transform, then compare pose by pose
-        te, re = _aligned_errors(gt, traj, relocalization_errors)
+        te, re, _ = pose_aligned_errors(gt, traj)
         te = np.concatenate([te, np.full(fails, np.inf)])
         re = np.concatenate([re, np.full(fails, np.inf)])
         summary.update(recall_5cm_5deg=recall(te, re, 0.05, 5.0), median_trans_err_m=float(np.median(te)), median_rot_err_deg=float(np.median(re)))
     atomic_write_bytes(args.out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     print(json.dumps(summary, indent=2))
     return 0
-
-
-def _aligned_errors(gt, traj, relocalization_errors):
-    from .evaluation import ate_rmse
-
-    aligned = ate_rmse(gt, traj).aligned_estimate
-    return relocalization_errors(gt, aligned)
 
 
 def cmd_export_onnx(args: argparse.Namespace) -> int:

@@ -141,6 +141,57 @@ def relocalization_errors(
     return trans, rot
 
 
+def _rigid_pose_fit(T_ref_F44: np.ndarray, T_est_F44: np.ndarray, robust: bool = False) -> np.ndarray:
+    """``ref_from_est`` minimising orientation (chordal) and then position offsets of the pairs.
+
+    ``robust``: the per-axis median position offset instead of the mean (first pass, outliers in).
+    """
+    M = np.einsum("fij,fkj->ik", T_ref_F44[:, :3, :3], T_est_F44[:, :3, :3])  # Σ R_ref R_estᵀ
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    T = np.eye(4)
+    T[:3, :3] = R
+    offsets = T_ref_F44[:, :3, 3] - T_est_F44[:, :3, 3] @ R.T
+    T[:3, 3] = np.median(offsets, axis=0) if robust else np.mean(offsets, axis=0)
+    return T
+
+
+def pose_aligned_errors(
+    reference: Trajectory,
+    estimate: Trajectory,
+    max_dt: float = DEFAULT_MAX_DT_S,
+    inlier_trans_m: float = 0.1,
+    inlier_rot_deg: float = 10.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Relocalization errors after one rigid transform between the map's frame and the reference's.
+
+    A map's world frame is its own (the first mapped camera), so relocalized poses are compared
+    with the ground truth through one ``ref_from_map`` transform fitted to the poses themselves:
+    rotation = chordal mean of the orientation offsets, translation = median, then mean, position
+    offset. It is fitted on all pairs, then refitted on the pairs within ``inlier_trans_m`` / ``inlier_rot_deg``
+    (so failed or wild queries cannot drag it). Unlike a position-only Umeyama fit (ATE), this
+    uses orientations, which a short or mostly-rotating trajectory leaves unconstrained (measured:
+    a position-only fit left a constant 4° offset on a 5 s synthetic sequence whose relative
+    rotations were right to 0.6°). Returns ``(trans_err_m_N, rot_err_deg_N, ref_from_map_44)``.
+    """
+    ref_idx, est_idx = associate_like_evo(reference, estimate, max_dt)
+    if len(ref_idx) < 3:
+        raise InputError(f"only {len(ref_idx)} relocalized poses match the reference; need at least 3")
+    T_ref = reference.world_from_cam_F44[ref_idx]
+    T_est = estimate.world_from_cam_F44[est_idx]
+    T = _rigid_pose_fit(T_ref, T_est, robust=True)
+    for _ in range(3):
+        aligned = Trajectory(estimate.timestamps_F[est_idx], np.einsum("ij,fjk->fik", T, T_est))
+        trans, rot = relocalization_errors(Trajectory(reference.timestamps_F[ref_idx], T_ref), aligned, max_dt)
+        good = (trans <= inlier_trans_m) & (rot <= inlier_rot_deg)
+        if good.sum() < 3:
+            break
+        T = _rigid_pose_fit(T_ref[good], T_est[good])
+    aligned = Trajectory(estimate.timestamps_F[est_idx], np.einsum("ij,fjk->fik", T, T_est))
+    trans, rot = relocalization_errors(Trajectory(reference.timestamps_F[ref_idx], T_ref), aligned, max_dt)
+    return trans, rot, T
+
+
 def recall(trans_err_m: np.ndarray, rot_err_deg: np.ndarray, max_trans_m: float = 0.05, max_rot_deg: float = 5.0) -> float:
     """Fraction of poses with error ≤ ``max_trans_m`` **and** ≤ ``max_rot_deg`` (default 5 cm, 5°).
 

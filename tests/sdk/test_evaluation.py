@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from aceslam.errors import InputError
-from aceslam.evaluation import associate_like_evo, ate_rmse, recall, relocalization_errors
+from aceslam.evaluation import associate_like_evo, ate_rmse, pose_aligned_errors, recall, relocalization_errors
 from aceslam.geometry import make_pose, quat_xyzw_to_matrix
 from aceslam.trajectory import Trajectory, read_tum_trajectory, write_tum_trajectory
 
@@ -210,3 +210,36 @@ def test_relocalization_errors_and_recall() -> None:
     assert recall(np.zeros(0), np.zeros(0)) == 0.0
     with pytest.raises(InputError):
         recall(np.zeros(2), np.zeros(3))
+
+
+def test_pose_aligned_errors_recover_a_map_frame_with_outliers() -> None:
+    """Poses in another rigid frame, 1 cm / 0.3° noise, 20% wild: the fit ignores the wild ones."""
+    rng = np.random.default_rng(4)
+    ref = _random_trajectory(rng, 60)
+    map_from_ref = make_pose(_random_rotation(rng), rng.normal(size=3))
+    est_poses = np.einsum("ij,fjk->fik", map_from_ref, ref.world_from_cam_F44)
+    for k in range(60):
+        est_poses[k] = est_poses[k] @ make_pose(_random_rotation(rng, np.radians(0.3)), rng.normal(scale=0.006, size=3))
+    wild = rng.choice(60, 12, replace=False)
+    for k in wild:
+        est_poses[k] = make_pose(_random_rotation(rng), rng.normal(size=3))
+    te, re, ref_from_map = pose_aligned_errors(ref, Trajectory(ref.timestamps_F.copy(), est_poses))
+    good = np.setdiff1d(np.arange(60), wild)
+    assert np.allclose(ref_from_map, np.linalg.inv(map_from_ref), atol=0.02)
+    assert np.median(te[good]) < 0.015 and np.median(re[good]) < 0.5
+    assert recall(te, re) == pytest.approx(48 / 60, abs=0.02)
+
+
+def test_position_only_alignment_misses_rotation_on_a_rotating_trajectory() -> None:
+    """A camera that mostly rotates in place: positions constrain the frame poorly, poses do not."""
+    rng = np.random.default_rng(5)
+    n = 40
+    t = np.arange(n) / 30.0
+    poses = np.stack([make_pose(quat_xyzw_to_matrix(np.array([0.0, np.sin(a) / 2, 0.0, 1.0])), [0.01 * np.cos(a), 0, 0.01 * np.sin(a)])
+                      for a in np.linspace(0, 1.5, n)])
+    ref = Trajectory(t, poses)
+    offset = make_pose(quat_xyzw_to_matrix(np.array([0.0, 0.0, 0.05, 1.0])), [0.3, 0.0, 0.0])  # ~5.7°
+    noisy = np.einsum("ij,fjk->fik", offset, poses)
+    noisy[:, :3, 3] += rng.normal(scale=0.003, size=(n, 3))
+    te, re, _ = pose_aligned_errors(ref, Trajectory(t, noisy))
+    assert np.median(re) < 0.5 and recall(te, re) > 0.9
