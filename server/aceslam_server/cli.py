@@ -1,0 +1,125 @@
+"""``aceslam-server``: serve, keys create / revoke, trust add.
+
+Settings come from ``ACESLAM_*`` environment variables; ``--data-dir`` overrides
+``ACESLAM_DATA_DIR``. Bad input exits 2 with a one-line ``error:`` message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import sys
+from pathlib import Path
+
+
+def _settings(args: argparse.Namespace):
+    from .settings import Settings
+
+    overrides = {"data_dir": args.data_dir} if getattr(args, "data_dir", None) else {}
+    return Settings(**overrides)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import torch
+    import uvicorn
+
+    from .app import create_app
+
+    settings = _settings(args)
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if settings.torch_threads:
+        torch.set_num_threads(settings.torch_threads)
+    app = create_app(settings)
+    # one process owns the data dir (storage.py); scale out with several data dirs / a serving engine
+    uvicorn.run(app, host=args.host, port=args.port, log_level=settings.log_level.lower(), access_log=args.access_log)
+    return 0
+
+
+def cmd_keys_create(args: argparse.Namespace) -> int:
+    from .auth import create_key, parse_scopes
+    from .storage import Storage
+
+    try:
+        scopes = parse_scopes(args.scopes)
+        key = create_key(Storage(_settings(args).data_dir), args.tenant, scopes)
+    except ValueError as e:
+        return _fail(str(e))
+    print(key)
+    print(f"# tenant {args.tenant!r}, scopes {','.join(sorted(scopes))}; shown once, stored hashed", file=sys.stderr)
+    return 0
+
+
+def cmd_keys_revoke(args: argparse.Namespace) -> int:
+    from .storage import Storage
+
+    n = Storage(_settings(args).data_dir).revoke_key(args.key[:10])
+    if not n:
+        return _fail("no such key")
+    print(f"revoked {n} key(s)")
+    return 0
+
+
+def cmd_trust_add(args: argparse.Namespace) -> int:
+    from aceslam.errors import KeyFileError
+    from aceslam.keys import key_id, load_public_key
+
+    try:
+        pub = load_public_key(args.pub)
+    except KeyFileError as e:
+        return _fail(str(e))
+    folder = _settings(args).trusted_dir
+    folder.mkdir(parents=True, exist_ok=True)
+    kid = key_id(pub)
+    dest = folder / f"{kid}.pub"
+    tmp = folder / f".{kid}.pub.tmp"
+    shutil.copyfile(args.pub, tmp)
+    os.replace(tmp, dest)
+    print(f"trusted signer {kid} ({dest})")
+    return 0
+
+
+def _fail(message: str) -> int:
+    print(f"error: {message}", file=sys.stderr)
+    return 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="aceslam-server", description="ACE-SLAM relocalization server")
+    sub = p.add_subparsers(dest="command", required=True)
+    data = argparse.ArgumentParser(add_help=False)
+    data.add_argument("--data-dir", type=Path, help="overrides ACESLAM_DATA_DIR")
+
+    s = sub.add_parser("serve", parents=[data], help="run the HTTP server")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--access-log", action="store_true", help="log one line per request (paths only, never bodies)")
+    s.set_defaults(func=cmd_serve)
+
+    keys = sub.add_parser("keys", help="API keys").add_subparsers(dest="keys_command", required=True)
+    kc = keys.add_parser("create", parents=[data], help="create an API key (printed once)")
+    kc.add_argument("--tenant", required=True)
+    kc.add_argument("--scopes", required=True, help="comma-separated: maps:write,maps:read,localize,sessions")
+    kc.set_defaults(func=cmd_keys_create)
+    kr = keys.add_parser("revoke", parents=[data], help="revoke an API key")
+    kr.add_argument("key", help="the key, or its first 10 characters")
+    kr.set_defaults(func=cmd_keys_revoke)
+
+    trust = sub.add_parser("trust", help="trusted map signers").add_subparsers(dest="trust_command", required=True)
+    ta = trust.add_parser("add", parents=[data], help="trust a signer's public key (.pub)")
+    ta.add_argument("pub", type=Path)
+    ta.set_defaults(func=cmd_trust_add)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except OSError as e:
+        return _fail(str(e))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""Server settings: environment variables with the prefix ``ACESLAM_`` (pydantic-settings), frozen.
+
+``ACESLAM_DATA_DIR`` holds everything the server writes (SQLite registry, map blobs, the default
+trusted-key folder). Limits default to the issue's contract: map upload ≤ 32 MB, query ≤ 4 MB,
+N ≤ 16384 features.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+MB = 1024 * 1024
+
+
+class Settings(BaseSettings):
+    """Every knob of the server, with its default (environment: ``ACESLAM_<NAME>``)."""
+
+    model_config = SettingsConfigDict(env_prefix="ACESLAM_", frozen=True, extra="ignore")
+
+    data_dir: Path = Field(default=Path("./aceslam-data"), description="registry, blobs, trusted keys")
+    trusted_keys: Path | None = Field(default=None, description="folder of signer .pub files (default DATA_DIR/trusted)")
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    cache_size: int = Field(default=8, ge=1, le=1024, description="loaded maps kept in the LRU cache")
+    max_upload_bytes: int = Field(default=32 * MB, ge=1024)
+    max_query_bytes: int = Field(default=4 * MB, ge=64)
+    max_features: int = Field(default=16384, ge=1, le=16384)
+    compute_workers: int = Field(default=2, ge=1, le=64, description="localize jobs run at once (threads)")
+    torch_threads: int | None = Field(default=None, ge=1, description="torch intra-op threads (serve only)")
+    # RANSAC: the SDK's defaults (RansacConfig); a fixed seed makes a query's answer reproducible
+    ransac_seed: int = 0
+    ransac_hypotheses: int = Field(default=64, ge=1, le=4096)
+    ransac_max_points: int = Field(default=1024, ge=3, le=16384)
+    ransac_threshold_m: float = Field(default=0.10, gt=0.0)
+    min_inliers: int = Field(default=12, ge=3)
+    min_inlier_ratio: float = Field(default=0.10, ge=0.0, le=1.0)
+    # RGB-only queries: OpenCV solvePnPRansac
+    pnp_reprojection_px: float = Field(default=8.0, gt=0.0)
+    pnp_iterations: int = Field(default=200, ge=1, le=100000)
+    # CUDA: concurrent queries on one map share one head forward pass (see compute.py)
+    batch_window_ms: float = Field(default=2.0, ge=0.0, le=100.0)
+    batching: Literal["auto", "on", "off"] = "auto"
+    max_concurrent_uploads: int = Field(default=2, ge=1, le=64)
+    log_level: str = "INFO"
+
+    @property
+    def trusted_dir(self) -> Path:
+        return self.trusted_keys if self.trusted_keys is not None else self.data_dir / "trusted"
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "registry.sqlite3"
+
+    @property
+    def maps_dir(self) -> Path:
+        return self.data_dir / "maps"
