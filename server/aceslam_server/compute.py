@@ -150,7 +150,7 @@ class Localizer:
         if n > self.ransac.max_points:
             keep = torch.randperm(n, generator=generator)[: self.ransac.max_points]
             desc, geom = desc[keep], geom[keep.numpy()]
-        return PreparedQuery(query, desc.to(self.device), np.ascontiguousarray(geom), generator)
+        return PreparedQuery(query, desc.to(self.device), np.array(geom, dtype=np.float32), generator)  # writable copy
 
     def solve(self, prepared: PreparedQuery, world_M3: torch.Tensor, predict_ms: float) -> Outcome:
         """Pose from predicted world points (M, 3): Kabsch RANSAC (RGB-D) or PnP-RANSAC (RGB)."""

@@ -38,7 +38,6 @@ class ApiError(Exception):
 
 # SDK error classes → HTTP status, most specific first (first isinstance match wins)
 SDK_STATUS: tuple[tuple[type[sdk.AceSlamError], int], ...] = (
-    (sdk.ArtifactTooLargeError, 413),
     (sdk.ArtifactUnreadableError, 500),  # a stored blob vanished: our fault, not the caller's
     (sdk.ArtifactWriteError, 507),
     (sdk.ArtifactError, 422),  # bad bytes, bad/unknown/missing signature, tampered

@@ -1,0 +1,37 @@
+"""Fixtures for the server tests: signing keys, a trained map of a short synthetic sequence (built
+once per session), and an app with three API keys (two tenants)."""
+
+from __future__ import annotations
+
+import pytest
+from server_helpers import EveryOther, Env, Signer, TrainedMap, _signer, make_env
+
+from aceslam.artifact import build_artifact, serialize
+from aceslam.config import SlamConfig
+from aceslam.runner import run_slam
+from aceslam.synthetic import SyntheticSequence, preset
+
+
+@pytest.fixture(scope="session")
+def signer(tmp_path_factory) -> Signer:
+    return _signer(tmp_path_factory.mktemp("signer"))
+
+
+@pytest.fixture(scope="session")
+def other_signer(tmp_path_factory) -> Signer:
+    return _signer(tmp_path_factory.mktemp("other-signer"))
+
+
+@pytest.fixture(scope="session")
+def trained_map(signer) -> TrainedMap:
+    """ACE-SLAM offline on the even frames of a 40-frame synthetic orbit (320×240): ~5 s."""
+    seq = SyntheticSequence(preset("demo", num_frames=40, width=320, height=240, fx=262.5, fy=262.5))
+    run = run_slam(EveryOther(seq, 0), SlamConfig(mode="offline", seed=0).with_overrides(features={"scale": 1.0}))
+    ex = run.extractor
+    art = build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, {"feature_scale": 1.0})
+    return TrainedMap(seq, art, serialize(art, signer.private_key), ex)
+
+
+@pytest.fixture()
+def env(tmp_path, signer) -> Env:
+    return make_env(tmp_path, signer)

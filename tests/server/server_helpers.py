@@ -1,0 +1,166 @@
+"""Helpers of the server tests (fixtures in conftest.py): tiny maps, test apps, a uvicorn subprocess."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+import torch
+from fastapi.testclient import TestClient
+
+from aceslam.artifact import build_artifact, serialize
+from aceslam.config import HeadConfig
+from aceslam.features import XFeatDense, _xfeat_weights_path, sha256_file
+from aceslam.heads import build_head
+from aceslam.keys import generate_keypair, load_private_key
+from aceslam.sequence import RGBDSequence
+from aceslam.synthetic import SyntheticSequence
+from aceslam_server.app import create_app
+from aceslam_server.auth import create_key
+from aceslam_server.settings import Settings
+
+ALL_SCOPES = frozenset({"maps:write", "maps:read", "localize", "sessions"})
+
+
+class EveryOther(RGBDSequence):
+    """Frames ``offset, offset + 2, ...`` of a sequence: the map is built from the even frames and
+    queried with the odd (held-out) ones."""
+
+    def __init__(self, base: RGBDSequence, offset: int) -> None:
+        self.base, self.offset = base, offset
+        self.name = f"{base.name}[{offset}::2]"
+
+    @property
+    def intrinsics(self):
+        return self.base.intrinsics
+
+    @property
+    def timestamps_F(self):
+        return self.base.timestamps_F[self.offset :: 2]
+
+    def frame(self, i: int):
+        return self.base.frame(self.offset + 2 * i)
+
+
+@dataclass(frozen=True)
+class Signer:
+    private_key: object
+    pub_path: Path
+
+
+def _signer(folder: Path) -> Signer:
+    priv, pub = generate_keypair(folder)
+    return Signer(load_private_key(priv), pub)
+
+
+@dataclass(frozen=True)
+class TrainedMap:
+    sequence: SyntheticSequence
+    artifact: object
+    data: bytes  # signed .acemap bytes
+    extractor: object
+
+
+def tiny_map(signing_key=None, descriptor_dim: int = 64, seed: int = 0) -> bytes:
+    """A valid artifact with a random small head (untrained): fast, for API tests."""
+    torch.manual_seed(seed)
+    head = build_head(descriptor_dim, HeadConfig(hidden=32, layers=2, grid=8))
+    art = build_artifact(head, XFeatDense.extractor_id, sha256_file(_xfeat_weights_path()), descriptor_dim, {"feature_scale": 0.5})
+    return serialize(art, signing_key)
+
+
+def random_query_arrays(n: int, d: int = 64, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform([-1, -1, 0.5], [1, 1, 4], size=(n, 3)).astype(np.float32)
+    return rng.standard_normal((n, d)).astype(np.float16), pts
+
+
+@dataclass
+class Env:
+    """An app on a fresh data dir with keys: ``a`` (tenant A, all scopes), ``a_read`` (A, maps:read
+    only), ``b`` (tenant B, all scopes)."""
+
+    client: TestClient
+    settings: Settings
+    keys: dict[str, str]
+
+    def h(self, who: str = "a") -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.keys[who]}"}
+
+    def upload(self, data: bytes, who: str = "a"):
+        return self.client.post("/v1/maps", content=data, headers={**self.h(who), "Content-Type": "application/octet-stream"})
+
+
+def make_env(tmp_path: Path, signer: Signer, **overrides) -> Env:
+    data_dir = tmp_path / "data"
+    settings = Settings(data_dir=data_dir, device="cpu", **overrides)
+    app = create_app(settings)
+    (settings.trusted_dir / "signer.pub").write_bytes(signer.pub_path.read_bytes())
+    storage = app.state.services.storage
+    keys = {
+        "a": create_key(storage, "tenant-a", ALL_SCOPES),
+        "a_read": create_key(storage, "tenant-a", frozenset({"maps:read"})),
+        "b": create_key(storage, "tenant-b", ALL_SCOPES),
+    }
+    return Env(TestClient(app), settings, keys)
+
+
+# ---- a real uvicorn server in a subprocess ---------------------------------------------------
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def server_cli(*args: str, env: dict | None = None, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "aceslam_server.cli", *args], capture_output=True, text=True, env=env, check=True, **kw)
+
+
+@dataclass
+class ServerProcess:
+    proc: subprocess.Popen
+    url: str
+    log_path: Path
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def start_server(data_dir: Path, log_path: Path, extra_env: dict | None = None, timeout_s: float = 60.0) -> ServerProcess:
+    """``aceslam-server serve`` on a free port; returns once ``/v1/health`` answers."""
+    port = free_port()
+    env = {**os.environ, "ACESLAM_DEVICE": "cpu", "ACESLAM_TORCH_THREADS": "1", **(extra_env or {})}
+    log = open(log_path, "ab")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "aceslam_server.cli", "serve", "--port", str(port), "--data-dir", str(data_dir), "--access-log"],
+        stdout=log, stderr=subprocess.STDOUT, env=env,
+    )
+    log.close()
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited with {proc.returncode}: {log_path.read_text()[-2000:]}")
+        try:
+            if httpx.get(url + "/v1/health", timeout=1.0).status_code == 200:
+                return ServerProcess(proc, url, log_path)
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError(f"server did not start in {timeout_s} s: {log_path.read_text()[-2000:]}")
