@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from .camera import Intrinsics, RGBDFrame
 from .config import FeatureConfig
 from .errors import FeatureError, InputError
+from .timing import StageTimer
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +96,7 @@ class FeatureExtractor(ABC):
     def __init__(self, config: FeatureConfig, device: torch.device) -> None:
         self.config = config
         self.device = device
+        self.timer: StageTimer | None = None  # set by the runner: sub-stages for the profiler
 
     @abstractmethod
     def _describe(self, gray_11HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -106,19 +108,23 @@ class FeatureExtractor(ABC):
                 f"frame {frame.index} is {frame.rgb_HW3.shape[1]}x{frame.rgb_HW3.shape[0]}, "
                 f"intrinsics say {intr.width}x{intr.height}"
             )
-        gray = cv2.cvtColor(frame.rgb_HW3, cv2.COLOR_RGB2GRAY)
         s = self.config.scale
-        if s != 1.0:
-            gray = cv2.resize(gray, (int(round(intr.width * s)), int(round(intr.height * s))), interpolation=cv2.INTER_AREA)
-        img = torch.from_numpy(gray).to(self.device, torch.float32).div_(255.0)[None, None]
-        with torch.inference_mode():
+        with StageTimer.maybe(self.timer, "features_preprocess"):
+            gray = cv2.cvtColor(frame.rgb_HW3, cv2.COLOR_RGB2GRAY)
+            if s != 1.0:
+                size = (int(round(intr.width * s)), int(round(intr.height * s)))
+                gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+            img = torch.from_numpy(gray).to(self.device, torch.float32).div_(255.0)[None, None]
+        with StageTimer.maybe(self.timer, "features_net"), torch.inference_mode():
             desc, pix = self._describe(img)
-        pix_full = ((pix.float().cpu().numpy() + 0.5) / s - 0.5).astype(np.float32)
-        depth, color = sample_depth_and_color(frame, pix_full)
-        valid = np.isfinite(depth) & (depth > MIN_DEPTH_M) & (depth < MAX_DEPTH_M)
-        pix_full, depth, color = pix_full[valid], depth[valid], color[valid]
-        pts = unproject(pix_full, depth, intr)
-        valid_t = torch.from_numpy(valid).to(self.device)
+            pix_np = pix.float().cpu().numpy()
+        with StageTimer.maybe(self.timer, "unproject"):
+            pix_full = ((pix_np + 0.5) / s - 0.5).astype(np.float32)
+            depth, color = sample_depth_and_color(frame, pix_full)
+            valid = np.isfinite(depth) & (depth > MIN_DEPTH_M) & (depth < MAX_DEPTH_M)
+            pix_full, depth, color = pix_full[valid], depth[valid], color[valid]
+            pts = unproject(pix_full, depth, intr)
+            valid_t = torch.from_numpy(valid).to(self.device)
         return FrameFeatures(
             index=frame.index,
             timestamp=frame.timestamp,

@@ -133,6 +133,7 @@ def run_slam(sequence: RGBDSequence, config: SlamConfig, progress: ProgressFn | 
     extractor = build_extractor(config.features, device)
     system = AceSlam(config, extractor.descriptor_dim, device)
     timer = system.timer
+    extractor.timer = timer
     # two cores: one for extraction, one for tracking/mapping; on CUDA the CPU work is light
     threads = 1 if config.mode == "realtime" else max(1, torch.get_num_threads())
     with _torch_threads(threads):

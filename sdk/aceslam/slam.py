@@ -58,7 +58,7 @@ class AceSlam:
         self.optimizer = _make_optimizer(self.head, config.mapping.learning_rate, device)
         self.keyframes: list[Keyframe] = []
         self.latest: Keyframe | None = None
-        self.timer = StageTimer()
+        self.timer = StageTimer(trace=("cycle",))
         self.rng = np.random.default_rng(config.seed)
         self.generator = torch.Generator(device="cpu").manual_seed(config.seed)
         self.poll: Callable[[], None] | None = None

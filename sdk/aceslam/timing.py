@@ -12,10 +12,21 @@ from typing import Iterator
 class StageTimer:
     """Accumulates calls and milliseconds per named stage."""
 
-    def __init__(self) -> None:
+    def __init__(self, trace: tuple[str, ...] = ()) -> None:
         self._lock = threading.Lock()
         self.total_ms: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
+        # stages whose every call is kept, in order (the profiler's cost-per-cycle check)
+        self.traces: dict[str, list[float]] = {name: [] for name in trace}
+
+    @contextmanager
+    def maybe(self: "StageTimer | None", name: str) -> Iterator[None]:
+        """``timer.stage(name)`` when there is a timer (``StageTimer.maybe(None, ...)`` is a no-op)."""
+        if self is None:
+            yield
+        else:
+            with self.stage(name):
+                yield
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
@@ -29,6 +40,8 @@ class StageTimer:
         with self._lock:
             self.total_ms[name] += ms
             self.calls[name] += 1
+            if name in self.traces:
+                self.traces[name].append(ms)
 
     def mean_ms(self, name: str) -> float | None:
         c = self.calls.get(name, 0)
