@@ -24,14 +24,31 @@ def other_signer(tmp_path_factory) -> Signer:
 
 @pytest.fixture(scope="session")
 def trained_map(signer) -> TrainedMap:
-    """ACE-SLAM offline on the even frames of a 40-frame synthetic orbit (320×240): ~5 s."""
+    """ACE-SLAM offline on the even frames of a 40-frame synthetic orbit (320×240), features of the odd frames: ~15 s on an idle 2-core CPU."""
     seq = SyntheticSequence(preset("demo", num_frames=40, width=320, height=240, fx=262.5, fy=262.5))
     run = run_slam(EveryOther(seq, 0), SlamConfig(mode="offline", seed=0).with_overrides(features={"scale": 1.0}))
     ex = run.extractor
     art = build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, {"feature_scale": 1.0})
-    return TrainedMap(seq, art, serialize(art, signer.private_key), ex)
+    held_out = {i: ex.extract(seq.frame(i), seq.intrinsics) for i in range(1, len(seq), 2)}
+    return TrainedMap(seq, art, serialize(art, signer.private_key), ex, held_out, seq.frame(1))
 
 
 @pytest.fixture()
 def env(tmp_path, signer) -> Env:
-    return make_env(tmp_path, signer)
+    e = make_env(tmp_path, signer)
+    yield e
+    e.close()
+
+
+@pytest.fixture()
+def env_factory(tmp_path, signer):
+    """``env_factory(name, **settings)`` → an :class:`Env` on its own data dir; all closed after the test."""
+    made: list[Env] = []
+
+    def factory(name: str = "custom", **overrides) -> Env:
+        made.append(make_env(tmp_path / name, signer, **overrides))
+        return made[-1]
+
+    yield factory
+    for e in made:
+        e.close()

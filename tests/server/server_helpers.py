@@ -66,6 +66,8 @@ class TrainedMap:
     artifact: object
     data: bytes  # signed .acemap bytes
     extractor: object
+    held_out: dict  # frame index → FrameFeatures of the odd (held-out) frames
+    first_held_out_frame: object  # the RGBDFrame of frame 1
 
 
 def tiny_map(signing_key=None, descriptor_dim: int = 64, seed: int = 0) -> bytes:
@@ -94,6 +96,9 @@ class Env:
     def h(self, who: str = "a") -> dict[str, str]:
         return {"Authorization": f"Bearer {self.keys[who]}"}
 
+    def close(self) -> None:
+        self.client.__exit__(None, None, None)
+
     def upload(self, data: bytes, who: str = "a"):
         return self.client.post("/v1/maps", content=data, headers={**self.h(who), "Content-Type": "application/octet-stream"})
 
@@ -109,7 +114,9 @@ def make_env(tmp_path: Path, signer: Signer, **overrides) -> Env:
         "a_read": create_key(storage, "tenant-a", frozenset({"maps:read"})),
         "b": create_key(storage, "tenant-b", ALL_SCOPES),
     }
-    return Env(TestClient(app), settings, keys)
+    client = TestClient(app)
+    client.__enter__()  # one event loop for all requests (as under uvicorn); Env.close() leaves it
+    return Env(client, settings, keys)
 
 
 # ---- a real uvicorn server in a subprocess ---------------------------------------------------

@@ -10,7 +10,7 @@ import pytest
 from aceslam.artifact import MAGIC
 from aceslam_client.wire import LocalizeResponse, MapInfo, Problem, encode_rgb_query, encode_rgbd_query
 
-from server_helpers import make_env, random_query_arrays, tiny_map
+from server_helpers import random_query_arrays, tiny_map
 
 OCTET = {"Content-Type": "application/octet-stream"}
 
@@ -107,8 +107,8 @@ def test_untrusted_signer_becomes_trusted_without_restart(env, other_signer):
     assert env.upload(data).status_code == 201
 
 
-def test_oversized_bodies_are_refused_while_streaming(tmp_path, signer):
-    env = make_env(tmp_path, signer, max_upload_bytes=64 * 1024, max_query_bytes=4096)
+def test_oversized_bodies_are_refused_while_streaming(env_factory):
+    env = env_factory(max_upload_bytes=64 * 1024, max_query_bytes=4096)
 
     def body(n_chunks, size=16 * 1024):
         yield from (b"\0" * size for _ in range(n_chunks))
