@@ -113,6 +113,27 @@ def frame_features(
     )
 
 
+def warm_up(config: SlamConfig, descriptor_dim: int, device: torch.device, num_features: int = 512) -> float:
+    """Run the SLAM code paths once on random features (seconds taken).
+
+    The first bootstrap, map step and RANSAC of a process are several times slower than the next
+    ones (lazy kernel and autograd set-up); a server pays this once before its first session so
+    the session's first frames are not skipped for it.
+    """
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    desc = rng.standard_normal((num_features, descriptor_dim)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    pts = rng.uniform([-1.0, -1.0, 1.0], [1.0, 1.0, 3.0], (num_features, 3)).astype(np.float32)
+    cfg = config.with_overrides(mapping={"bootstrap_steps": 2, "steps_per_cycle": 2})
+    with torch.random.fork_rng(devices=[]):
+        system = AceSlam(cfg, descriptor_dim, device)
+        system.insert(frame_features(0, 0.0, desc, pts, device))
+        system.insert(frame_features(1, 1.0, desc, pts, device))
+        system.cycle()
+    return time.perf_counter() - t0
+
+
 class LiveSlam:
     """ACE-SLAM on frames pushed one at a time, with its own tracking/mapping thread.
 
@@ -130,7 +151,9 @@ class LiveSlam:
     ) -> None:
         self.config = config
         self.device = device
-        self.system = AceSlam(config, descriptor_dim, device)
+        with torch.random.fork_rng(devices=[]):  # seeded head init without touching the process's RNG
+            torch.manual_seed(config.seed)
+            self.system = AceSlam(config, descriptor_dim, device)
         self._on_result = on_result
         self._mailbox = _Mailbox()
         self._online: list[FrameResult] = []

@@ -6,7 +6,7 @@ import logging
 
 from fastapi import FastAPI
 
-from . import __version__
+from . import __version__, extractors, sessions
 from .errors import install_handlers
 from .metrics import Metrics, MetricsMiddleware
 from .routes import ops_router, router
@@ -31,5 +31,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_handlers(app)
     app.include_router(router)
     app.include_router(ops_router)
+    extractors.install(app)
+    sessions.install(app)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     return app

@@ -44,6 +44,11 @@ class Settings(BaseSettings):
     batch_window_ms: float = Field(default=2.0, ge=0.0, le=100.0)
     batching: Literal["auto", "on", "off"] = "auto"
     max_concurrent_uploads: int = Field(default=2, ge=1, le=64)
+    # streaming SLAM sessions (sessions.py): each runs a mapping thread, so keep them few
+    max_sessions: int = Field(default=2, ge=1, le=64)
+    session_idle_timeout_s: float = Field(default=30.0, gt=0.0, le=3600.0)
+    session_max_frames: int = Field(default=108000, ge=1, description="frames per session (1 h at 30 Hz)")
+    session_preset: str | None = Field(default=None, description="SDK preset of sessions; None = hardware default")
     log_level: str = "INFO"
 
     @property
