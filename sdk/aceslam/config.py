@@ -66,6 +66,9 @@ class RansacConfig:
     refine_iterations: int = 2
     min_inliers: int = 12
     min_inlier_ratio: float = 0.10  # below this the result is success=False
+    # with a prior pose: refine it alone first and keep it when its inlier ratio reaches this,
+    # skipping the random hypotheses (0 = always run them)
+    prior_accept_ratio: float = 0.0
 
     def __post_init__(self) -> None:
         if self.hypotheses < 1 or self.inlier_threshold_m <= 0 or self.max_points < 3:
@@ -90,6 +93,8 @@ class MappingConfig:
     max_consecutive_failures: int = 3
     bootstrap_steps: int = 40  # map steps on the first frame (real time: frames are skipped meanwhile)
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
+    # offline mode: extra cycles after the last frame, per keyframe (a global refinement pass)
+    offline_final_cycles_per_keyframe: float = 0.0
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
 

@@ -61,25 +61,37 @@ def ransac_pose(
         keep = torch.randperm(n, generator=generator, device=_gen_device(generator))[: config.max_points].to(dev)
         points_cam_N3, points_world_N3 = points_cam_N3[keep], points_world_N3[keep]
         n = config.max_points
+    thr2 = config.inlier_threshold_m**2
+    if prior_world_from_cam is not None and config.prior_accept_ratio > 0:
+        prior = torch.as_tensor(prior_world_from_cam, dtype=points_cam_N3.dtype, device=dev)
+        result = _refined(prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config)
+        if result.inlier_ratio >= config.prior_accept_ratio:
+            return result
     h = config.hypotheses
     idx = torch.randint(0, n, (h, 3), generator=generator, device=_gen_device(generator)).to(dev)
     T = kabsch_batched(points_cam_N3[idx], points_world_N3[idx])  # (H, 4, 4)
     if prior_world_from_cam is not None:
         T = torch.cat([T, torch.as_tensor(prior_world_from_cam, dtype=T.dtype, device=dev)[None]])
-    thr2 = config.inlier_threshold_m**2
     # residuals of every point under every hypothesis: (H, N)
     pred = torch.einsum("hij,nj->hni", T[:, :3, :3], points_cam_N3) + T[:, None, :3, 3]
     inl = ((pred - points_world_N3[None]).square().sum(-1) < thr2)
-    counts = inl.sum(1)
-    best = int(torch.argmax(counts))
-    mask = inl[best]
-    pose = T[best]
+    best = int(torch.argmax(inl.sum(1)))
+    return _refined(T[best], inl[best], points_cam_N3, points_world_N3, config)
+
+
+def _inliers(pose_44: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, thr2: float) -> torch.Tensor:
+    return (cam_N3 @ pose_44[:3, :3].T + pose_44[:3, 3] - world_N3).square().sum(-1) < thr2
+
+
+def _refined(pose: torch.Tensor, mask: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, config: RansacConfig) -> RelocResult:
+    """Kabsch on the inliers, ``refine_iterations`` times; the typed result with its success flag."""
+    thr2 = config.inlier_threshold_m**2
     for _ in range(config.refine_iterations):
         if int(mask.sum()) < 3:
             break
-        pose = kabsch_batched(points_cam_N3[mask][None], points_world_N3[mask][None])[0]
-        res = (points_cam_N3 @ pose[:3, :3].T + pose[:3, 3] - points_world_N3).square().sum(-1)
-        mask = res < thr2
+        pose = kabsch_batched(cam_N3[mask][None], world_N3[mask][None])[0]
+        mask = _inliers(pose, cam_N3, world_N3, thr2)
+    n = int(cam_N3.shape[0])
     count = int(mask.sum())
     ratio = count / n
     pose_np = pose.double().cpu().numpy()

@@ -177,6 +177,10 @@ def _run_offline(sequence, extractor, system, timer, progress):
                 system.cycle()
         if progress:
             progress(i + 1, len(sequence))
+    final = int(np.ceil(system.config.mapping.offline_final_cycles_per_keyframe * len(system.keyframes)))
+    for _ in range(final):
+        with timer.stage("final_refine"):
+            system.cycle()
     return online, time.perf_counter() - t0, 0
 
 

@@ -48,3 +48,16 @@ def test_prior_hypothesis_is_kept_when_best():
     r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), prior_world_from_cam=T)
     assert r.inlier_ratio > 0.08
     assert np.linalg.norm(r.world_from_cam[:3, 3] - T[:3, 3]) < 0.01
+
+
+def test_prior_first_keeps_a_good_prior_and_falls_back_on_a_bad_one():
+    cam, world, T = _scene(7)
+    cfg = RansacConfig(prior_accept_ratio=0.3)
+    near = T @ make_pose(np.eye(3), [0.03, 0.0, -0.02])  # 3.6 cm off: most inliers still within τ
+    r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), prior_world_from_cam=near)
+    d = invert_pose(T) @ r.world_from_cam
+    assert r.success and np.linalg.norm(d[:3, 3]) < 0.01 and r.inlier_ratio > 0.45
+    far = T @ make_pose(quat_xyzw_to_matrix(np.array([0.0, 0.3, 0.0, 1.0])), [1.0, 0.0, 0.0])  # useless prior
+    r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), prior_world_from_cam=far)
+    d = invert_pose(T) @ r.world_from_cam
+    assert r.success and np.linalg.norm(d[:3, 3]) < 0.01  # recovered by the random hypotheses
