@@ -111,7 +111,9 @@ class Session:
         """Connect, send ``start``, wait for ``ready``; raises the typed error the server sent."""
         headers = {"Authorization": f"Bearer {self._api_key}"} if self._api_key else {}
         try:
-            self._ws = connect(self.url, additional_headers=headers, open_timeout=OPEN_TIMEOUT_S, max_size=MAX_MESSAGE_BYTES)
+            ws = connect(self.url, additional_headers=headers, open_timeout=OPEN_TIMEOUT_S, max_size=MAX_MESSAGE_BYTES)
+            # entered like a context manager (closed by close()): websockets >= 17.1 warns otherwise
+            self._ws = ws.__enter__()
         except InvalidStatus as e:
             raise error_for(e.response.status_code, f"http_{e.response.status_code}", "WebSocket handshake refused") from None
         except (OSError, WebSocketException, TimeoutError) as e:

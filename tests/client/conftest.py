@@ -1,0 +1,71 @@
+"""Fixtures of the client tests: an exported extractor, a synthetic sequence, one real server
+(uvicorn subprocess on 127.0.0.1) with keys made by the server CLI, and a trusted signer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from client_helpers import camera_of, create_key, local_server, tiny_map, trust
+
+
+@pytest.fixture(scope="session")
+def onnx_model(tmp_path_factory) -> Path:
+    """The SDK's ONNX export of XFeat dense (the file a server serves)."""
+    from aceslam.onnx_export import export_extractor
+
+    path, _ = export_extractor(tmp_path_factory.mktemp("onnx"))
+    return path
+
+
+@pytest.fixture(scope="session")
+def small_sequence():
+    """60 frames of the demo room at 320x240, 30 Hz."""
+    from aceslam.synthetic import SyntheticSequence, preset
+
+    return SyntheticSequence(preset("demo", num_frames=60, width=320, height=240, fx=262.5, fy=262.5, seed=3))
+
+
+@pytest.fixture(scope="session")
+def small_frames(small_sequence) -> list:
+    return [small_sequence.frame(i) for i in range(len(small_sequence))]
+
+
+@pytest.fixture(scope="session")
+def small_camera(small_sequence):
+    return camera_of(small_sequence.intrinsics)
+
+
+@dataclass(frozen=True)
+class Live:
+    url: str
+    keys: dict[str, str]  # "all", "read" (maps:read), "localize", "other" (tenant B)
+    data_dir: Path
+    signing_key: object
+    map_bytes: bytes
+
+
+@pytest.fixture(scope="session")
+def live(tmp_path_factory) -> Live:
+    from aceslam.keys import generate_keypair, load_private_key
+
+    root = tmp_path_factory.mktemp("client-live")
+    priv, pub = generate_keypair(root / "signer")
+    data_dir = root / "data"
+    data_dir.mkdir()
+    with local_server(data_dir) as server:
+        trust(data_dir, pub)
+        keys = {
+            "all": server.api_key,
+            "read": create_key(data_dir, "demo", "maps:read"),
+            "localize": create_key(data_dir, "demo", "localize,maps:read"),
+            "other": create_key(data_dir, "tenant-b", "maps:write,maps:read,localize,sessions"),
+        }
+        key = load_private_key(priv)
+        yield Live(server.url, keys, data_dir, key, tiny_map(key))
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("client-cache")
