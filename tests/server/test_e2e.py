@@ -105,7 +105,7 @@ def test_upload_stream_is_cut_at_the_limit(live):
     """Chunked upload of up to 256 MB: the server answers 413 after ~32 MB, never buffering it all."""
     server, headers, _, _ = live
     host, port = server.url.removeprefix("http://").split(":")
-    sent, chunk = 0, b"\0" * (1 << 20)
+    sent, chunk = 0, b"\0" * (256 << 10)
     response = b""
     with socket.create_connection((host, int(port)), timeout=30) as s:
         s.sendall(
@@ -114,15 +114,20 @@ def test_upload_stream_is_cut_at_the_limit(live):
         )
         try:
             while sent < 256 << 20:
+                # read the answer as soon as it is there: once the server closes, a reset may drop it
+                if select.select([s], [], [], 0.002)[0]:
+                    response = s.recv(4096)
+                    break
                 s.sendall(b"%x\r\n" % len(chunk) + chunk + b"\r\n")
                 sent += len(chunk)
-                if select.select([s], [], [], 0)[0]:
+            else:
+                response = s.recv(4096)
+            while response and b"payload_too_large" not in response:  # headers and body may come apart
+                more = s.recv(4096)
+                if not more:
                     break
+                response += more
         except (BrokenPipeError, ConnectionResetError):
-            pass
-        try:
-            response = s.recv(4096)
-        except ConnectionResetError:
             pass
     assert sent < 64 << 20, f"sent {sent >> 20} MB before the server stopped reading"
     assert response.startswith(b"HTTP/1.1 413"), response[:200]
