@@ -22,13 +22,17 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-import torch
+# this file is named like the stdlib's `profile` (which torch imports via cProfile): take its own
+# folder off the import path before anything imports it
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from aceslam.presets import preset_config
-from aceslam.runner import run_slam
-from aceslam.synthetic import SyntheticSequence, preset
-from aceslam.tum import TumSequence, write_tum_sequence
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.runner import run_slam  # noqa: E402
+from aceslam.synthetic import SyntheticSequence, preset  # noqa: E402
+from aceslam.tum import TumSequence, write_tum_sequence  # noqa: E402
 
 # (stage, thread, what it is), in pipeline order; "cycle" contains window_* , feature_sampling, map_step
 STAGES = [
