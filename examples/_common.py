@@ -98,3 +98,42 @@ def server_or_local(url: str | None, api_key: str | None) -> Iterator[LocalServe
     else:
         with local_server() as server:
             yield server
+
+
+def add_server_args(parser) -> None:
+    parser.add_argument("--server", help="server URL (default: start a local one on 127.0.0.1)")
+    parser.add_argument("--api-key", help="API key for --server (default: $ACESLAM_API_KEY)")
+
+
+def add_sequence_args(parser, frames: int = 60, width: int = 320) -> None:
+    parser.add_argument("--frames", type=int, default=frames, help="synthetic frames (30 Hz)")
+    parser.add_argument("--width", type=int, default=width, help="image width; height = 3/4 of it")
+    parser.add_argument("--seed", type=int, default=3, help="synthetic room and path")
+
+
+def synthetic(frames: int, width: int, seed: int):
+    """A synthetic demo-room sequence (the SDK's generator), its rendered frames and client camera."""
+    from aceslam.synthetic import SyntheticSequence, preset
+    from aceslam_client import CameraModel
+
+    f = 525.0 * width / 640
+    seq = SyntheticSequence(preset("demo", num_frames=frames, width=width, height=width * 3 // 4, fx=f, fy=f, seed=seed))
+    K = seq.intrinsics
+    return seq, [seq.frame(i) for i in range(len(seq))], CameraModel(K.fx, K.fy, K.cx, K.cy, tuple(K.dist))
+
+
+def stream_realtime(session, frames, camera, on_pose=None) -> None:
+    """Send frames at their timestamps by the wall clock, like a live camera: a frame whose time
+    has passed while the previous one was being sent is skipped."""
+    t0 = time.perf_counter()
+    stamps = [f.timestamp - frames[0].timestamp for f in frames]
+    for i, f in enumerate(frames):
+        now = time.perf_counter() - t0
+        if i + 1 < len(frames) and now > stamps[i + 1]:
+            continue  # the camera has already delivered a newer frame
+        if stamps[i] > now:
+            time.sleep(stamps[i] - now)
+        session.send(f.rgb_HW3, f.depth_HW, camera, index=f.index, timestamp=f.timestamp)
+        for pose in session.poll():
+            if on_pose:
+                on_pose(pose)

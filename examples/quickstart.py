@@ -1,0 +1,55 @@
+"""Quick start: build a map of a synthetic room with the SDK, save it signed, relocalize frames.
+
+    python examples/quickstart.py                 # 60 frames at 320x240 in real time (seconds)
+    python examples/quickstart.py --frames 300 --width 640 --mode offline --out out/quickstart
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from _common import add_sequence_args, synthetic
+
+from aceslam.config import SlamConfig
+from aceslam.evaluation import ate_rmse, pose_aligned_errors, recall
+from aceslam.keys import generate_keypair, load_private_key
+from aceslam.maps import load_map, write_map_file
+from aceslam.runner import run_slam
+from aceslam.trajectory import poses_from_list
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_sequence_args(p)
+    p.add_argument("--mode", choices=["offline", "realtime"], default="realtime")
+    p.add_argument("--out", type=Path, help="output folder (default: a temporary one)")
+    args = p.parse_args()
+
+    out = args.out or Path(tempfile.mkdtemp(prefix="aceslam-quickstart-"))
+    out.mkdir(parents=True, exist_ok=True)
+    seq, _, _ = synthetic(args.frames, args.width, args.seed)
+    run = run_slam(seq, SlamConfig(mode=args.mode, seed=0))
+    ate = ate_rmse(seq.ground_truth, run.keyframe_trajectory).rmse_m
+    print(f"{args.mode}: {run.frames_processed}/{run.frames_total} frames, {len(run.system.keyframes)} keyframes, "
+          f"keyframe ATE {ate:.3f} m, RT-factor {run.rt_factor:.2f}")
+
+    priv, pub = generate_keypair(out / "key", overwrite=True)
+    size = write_map_file(run, out / "map.acemap", load_private_key(priv))
+    print(f"map: {out / 'map.acemap'} ({size / 1024:.0f} KB, signed with {pub})")
+
+    scene = load_map(out / "map.acemap", trusted_keys=[pub], device="cpu")
+    queries = list(range(1, len(seq), 4))
+    results = [scene.relocalize(seq.frame(i), seq.intrinsics) for i in queries]
+    found = [(i, r) for i, r in zip(queries, results) if r.success]
+    print(f"relocalized {len(found)}/{len(queries)} frames against the saved map")
+    if len(found) >= 3:
+        est = poses_from_list([seq.timestamps_F[i] for i, _ in found], [r.world_from_cam for _, r in found])
+        trans, rot, _ = pose_aligned_errors(seq.ground_truth, est)  # the map's world is its own
+        print(f"  median error {np.median(trans) * 100:.1f} cm / {np.median(rot):.1f} deg, "
+              f"recall at 5 cm / 5 deg: {recall(trans, rot):.0%}")
+
+if __name__ == "__main__":
+    main()
