@@ -120,7 +120,10 @@ class Session:
             raise TransportError(f"cannot open a session at {self.url}: {type(e).__name__}: {e}") from e
         self._reader = threading.Thread(target=self._read_loop, name="aceslam-session-reader", daemon=True)
         self._reader.start()
-        self._ws.send(self._start.model_dump_json())
+        try:
+            self._ws.send(self._start.model_dump_json())
+        except ConnectionClosed:
+            pass  # the server refused at once (bad key...): its error message is read below
         if not self._ready_event.wait(OPEN_TIMEOUT_S) or self.ready is None:
             self.close()
             raise self._error or SessionError("the server did not answer the session start")
