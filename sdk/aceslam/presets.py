@@ -16,7 +16,11 @@ from .errors import ConfigError
 
 
 def cpu_fast() -> SlamConfig:
-    return SlamConfig(preset="cpu-fast")
+    # Measured in real time on this 2-core CPU (150 frames, 2 runs each): TriMLP grid 8 halves the
+    # map step (4.2 → 2.2 ms) and the relocalization (7.5 → 3.5 ms with prior-first), so the map
+    # gets 2x the steps: keyframe ATE synthetic 6.7 → 5.7 cm, fr1/rpy 25 → 18 cm. Offline, where
+    # steps are not scarce, grid 16 is more accurate (fr1/rpy 5.3 vs 7.2 cm): see `accurate`.
+    return SlamConfig(preset="cpu-fast").with_overrides(head={"grid": 8}, ransac={"prior_accept_ratio": 0.3})
 
 
 def gpu() -> SlamConfig:
