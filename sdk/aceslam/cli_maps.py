@@ -40,6 +40,8 @@ def add_map_commands(sub: argparse._SubParsersAction) -> None:
     rel.add_argument("--allow-unsigned", action="store_true", help="accept unsigned or unknown-signer maps")
     rel.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     rel.add_argument("--max-frames", type=int, default=None)
+    rel.add_argument("--exclude", type=Path, default=None,
+                     help="TUM trajectory whose timestamps are skipped (e.g. the run's trajectory.txt: its keyframes)")
 
     onx = sub.add_parser("export-onnx", help="write the feature extractor (and a map's head) as ONNX")
     onx.add_argument("--out", type=Path, required=True)
@@ -107,9 +109,14 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
     trusted = args.trusted if args.trusted else _own_public_keys()
     scene_map = load_map(args.map, trusted, allow_unsigned=args.allow_unsigned, device=args.device)
     seq = TumSequence(args.tum, max_frames=args.max_frames)
+    excluded = _excluded_stamps(args.exclude)
+    frame_stamps = seq.timestamps_F
     stamps, poses, ms = [], [], []
-    fails = 0
+    fails = skipped = 0
     for i in range(0, len(seq), args.every):
+        if excluded.size and np.abs(excluded - frame_stamps[i]).min() < 1e-4:
+            skipped += 1
+            continue
         frame = seq.frame(i)
         t0 = time.perf_counter()
         r = scene_map.relocalize(frame, seq.intrinsics)
@@ -127,6 +134,7 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
         "map_id": scene_map.map_id,
         "queries": queries,
         "failed": fails,
+        "excluded": skipped,
         "ms_per_query": float(np.mean(ms)) if ms else None,
         "pose_alignment": "one rigid transform map->ground truth fitted to the relocalized poses (orientations, then positions)",
     }
@@ -141,6 +149,14 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
     atomic_write_bytes(args.out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def _excluded_stamps(path: Path | None) -> np.ndarray:
+    if path is None:
+        return np.zeros(0)
+    from .trajectory import read_tum_trajectory
+
+    return read_tum_trajectory(path).timestamps_F
 
 
 def cmd_export_onnx(args: argparse.Namespace) -> int:

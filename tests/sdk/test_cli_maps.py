@@ -92,3 +92,20 @@ def test_relocalize_runs_and_reports(keys_dir, tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["queries"] == 3 and summary["ms_per_query"] > 0
     assert (out / "poses.txt").is_file()
+
+
+def test_relocalize_excludes_the_keyframes_of_a_trajectory(keys_dir, tmp_path, capsys):
+    import numpy as np
+
+    from aceslam.trajectory import poses_from_list, write_tum_trajectory
+    from aceslam.tum import TumSequence
+
+    seq = write_tum_sequence(SyntheticSequence(preset("tiny")), tmp_path / "seq", max_frames=6)
+    stamps = TumSequence(seq).timestamps_F
+    write_tum_trajectory(tmp_path / "kf.txt", poses_from_list([stamps[0], stamps[2]], [np.eye(4), np.eye(4)]))
+    m = _map_file(tmp_path / "m.acemap", keys_dir / "signing_key.pem")
+    out = tmp_path / "o"
+    assert main(["relocalize", "--map", str(m), "--tum", str(seq), "--out", str(out), "--every", "2",
+                 "--exclude", str(tmp_path / "kf.txt"), "--trusted", str(keys_dir / "signing_key.pub")]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["queries"] == 1 and summary["excluded"] == 2
