@@ -6,8 +6,8 @@ and share of wall time, plus map steps/s, samples/s, frames processed/s and % of
 processed. Two threads run at once (extraction; tracking + mapping), so shares add up to more
 than 100%: read each against its own thread (``thread`` column).
 
-``--long N`` adds the constant-cost check: an offline run over an N-frame synthetic sweep, with
-the mean ms per cycle around frame 100 and around frame N (target: within 10%).
+``--long N`` adds the constant-cost check: a real-time run over an N-frame synthetic sweep, with
+the median ms per cycle around frame 100 and around frame N (target: within 10%).
 
     python benchmarks/profile.py [--tum DIR] [--max-frames N] [--preset cpu-fast] [--long 1000] [--json OUT]
 """
@@ -20,6 +20,7 @@ import os
 import platform
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 # this file is named like the stdlib's `profile` (which torch imports via cProfile): take its own
@@ -93,21 +94,27 @@ def profile_realtime(seq, preset_name: str, device: str) -> dict:
     }
 
 
-def cycle_cost(num_frames: int, preset_name: str, device: str, seed: int = 3) -> dict:
-    """Offline run over a long sweep; mean ms per cycle near frame 100 and near the last frame."""
-    seq = SyntheticSequence(preset("sweep", num_frames=num_frames, seed=seed))
-    config = preset_config(preset_name, device).with_overrides(mode="offline", device=device)
-    run = run_slam(seq, config)
-    per_frame = config.mapping.offline_cycles_per_frame
-    cycles = np.asarray(run.timer.traces["cycle"])
-    # cycles run after frames 1.. in order, per_frame each (frame 0 is the bootstrap)
-    def around(frame: int, half: int = 25) -> float:
-        a, b = max(0, (frame - half) * per_frame), min(len(cycles), (frame + half) * per_frame)
-        return float(np.median(cycles[a:b]))
+def cycle_cost(num_frames: int, preset_name: str, device: str, tmp: Path, seed: int = 3) -> dict:
+    """Real-time run over a long synthetic sweep: median ms per cycle near frame 100 and near the end.
 
-    early, late = around(100), around(num_frames - 26)
-    return {"frames": num_frames, "ms_per_cycle_at_100": early, f"ms_per_cycle_at_{num_frames}": late,
-            "ratio": late / early, "keyframes": len(run.system.keyframes)}
+    A cycle's frame is the stream position (30 Hz) when it ended, from its wall-clock time.
+    """
+    synth = SyntheticSequence(preset("sweep", num_frames=num_frames, seed=seed))
+    seq = TumSequence(write_tum_sequence(synth, tmp / synth.name))
+    config = preset_config(preset_name, device).with_overrides(mode="realtime", device=device)
+    start = time.perf_counter()
+    run = run_slam(seq, config)
+    fps = (len(seq) - 1) / max(1e-9, float(seq.timestamps_F[-1] - seq.timestamps_F[0]))
+    trace = np.asarray(run.timer.traces["cycle"])  # (cycles, 2): end time, ms
+    frame_of_cycle = (trace[:, 0] - start) * fps
+
+    def around(frame: int, half: int = 50) -> float:
+        sel = np.abs(frame_of_cycle - frame) <= half
+        return float(np.median(trace[sel, 1])) if sel.any() else float("nan")
+
+    early, late = around(100), around(num_frames - 51)
+    return {"frames": num_frames, "ms_per_cycle_at_100": early, "ms_per_cycle_at_end": late,
+            "ratio": late / early, "keyframes": len(run.system.keyframes), "rt_factor": run.rt_factor}
 
 
 def print_table(p: dict) -> None:
@@ -137,13 +144,13 @@ def main(argv: list[str] | None = None) -> int:
         else:
             seq = TumSequence(args.tum, max_frames=args.max_frames)
         result = {"hardware": hardware(), "realtime": profile_realtime(seq, args.preset, args.device)}
-    print_table(result["realtime"])
-    if args.long:
-        c = cycle_cost(args.long, args.preset, args.device)
-        result["cycle_cost"] = c
-        print(f"\n## cost per cycle (offline sweep, {c['frames']} frames, {c['keyframes']} keyframes): "
-              f"{c['ms_per_cycle_at_100']:.1f} ms at frame 100, {c[f'ms_per_cycle_at_{args.long}']:.1f} ms at frame "
-              f"{args.long} (ratio {c['ratio']:.2f})")
+        print_table(result["realtime"])
+        if args.long:
+            c = cycle_cost(args.long, args.preset, args.device, Path(tmp))
+            result["cycle_cost"] = c
+            print(f"\n## cost per cycle (real-time sweep, {c['frames']} frames, {c['keyframes']} keyframes, RT-factor "
+                  f"{c['rt_factor']:.2f}): median {c['ms_per_cycle_at_100']:.1f} ms around frame 100, "
+                  f"{c['ms_per_cycle_at_end']:.1f} ms around frame {c['frames'] - 51} (ratio {c['ratio']:.2f})")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0

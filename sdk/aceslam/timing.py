@@ -16,8 +16,9 @@ class StageTimer:
         self._lock = threading.Lock()
         self.total_ms: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
-        # stages whose every call is kept, in order (the profiler's cost-per-cycle check)
-        self.traces: dict[str, list[float]] = {name: [] for name in trace}
+        # stages whose every call is kept as (perf_counter at its end, ms), in order (the
+        # profiler's cost-per-cycle check)
+        self.traces: dict[str, list[tuple[float, float]]] = {name: [] for name in trace}
 
     @contextmanager
     def maybe(self: "StageTimer | None", name: str) -> Iterator[None]:
@@ -41,7 +42,7 @@ class StageTimer:
             self.total_ms[name] += ms
             self.calls[name] += 1
             if name in self.traces:
-                self.traces[name].append(ms)
+                self.traces[name].append((time.perf_counter(), ms))
 
     def mean_ms(self, name: str) -> float | None:
         c = self.calls.get(name, 0)
