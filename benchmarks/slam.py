@@ -60,7 +60,7 @@ def materialise(name: str, seq, tmp: Path):
 
 
 def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
-    cfg = preset_config(None).with_overrides(mode=mode, head={"kind": head}, seed=seed)
+    cfg = preset_config(None, mode=mode).with_overrides(mode=mode, head={"kind": head}, seed=seed)
     run = run_slam(seq, cfg)
     gt = seq.ground_truth
     t = run.timer.summary()

@@ -74,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_from_args(args: argparse.Namespace) -> SlamConfig:
-    cfg = preset_config(args.preset, args.device)
+    cfg = preset_config(args.preset, args.device, args.mode)
     feats: dict = {}
     if args.features:
         feats["kind"] = args.features

@@ -15,16 +15,20 @@ from .config import SlamConfig
 from .errors import ConfigError
 
 
-def cpu_fast() -> SlamConfig:
+def cpu_fast(mode: str = "realtime") -> SlamConfig:
+    """The CPU default. In real time, a cheaper head and relocalization buy map steps; offline,
+    where steps are not scarce, the default (grid 16) head is kept."""
+    if mode == "offline":
+        return SlamConfig(preset="cpu-fast", mode="offline")
     # Measured in real time on this 2-core CPU (150 frames, 2 runs each): TriMLP grid 8 halves the
     # map step (4.2 → 2.2 ms) and the relocalization (7.5 → 3.5 ms with prior-first), so the map
     # gets 2x the steps: keyframe ATE synthetic 6.7 → 5.7 cm, fr1/rpy 25 → 18 cm. Offline, where
-    # steps are not scarce, grid 16 is more accurate (fr1/rpy 5.3 vs 7.2 cm): see `accurate`.
+    # steps are not scarce, grid 16 is more accurate (fr1/rpy 5.3 vs 7.2 cm; 150 frames).
     return SlamConfig(preset="cpu-fast").with_overrides(head={"grid": 8}, ransac={"prior_accept_ratio": 0.3})
 
 
-def gpu() -> SlamConfig:
-    return SlamConfig(preset="gpu", device="cuda").with_overrides(
+def gpu(mode: str = "realtime") -> SlamConfig:
+    return SlamConfig(preset="gpu", device="cuda", mode=mode).with_overrides(
         features={"scale": 1.0, "num_threads": 1},
         head={"hidden": 256},
         ransac={"hypotheses": 256, "max_points": 4096},
@@ -32,21 +36,22 @@ def gpu() -> SlamConfig:
     )
 
 
-def accurate() -> SlamConfig:
-    return SlamConfig(preset="accurate", mode="offline").with_overrides(
+def accurate(mode: str = "offline") -> SlamConfig:
+    return SlamConfig(preset="accurate", mode=mode).with_overrides(
         features={"scale": 1.0},
         mapping={"offline_cycles_per_frame": 4},
     )
 
 
-PRESETS: dict[str, Callable[[], SlamConfig]] = {"cpu-fast": cpu_fast, "gpu": gpu, "accurate": accurate}
+PRESETS: dict[str, Callable[..., SlamConfig]] = {"cpu-fast": cpu_fast, "gpu": gpu, "accurate": accurate}
 
 
-def preset_config(name: str | None, device: str = "auto") -> SlamConfig:
-    """The preset ``name``, or the hardware default (``gpu`` on CUDA, ``cpu-fast`` otherwise)."""
+def preset_config(name: str | None, device: str = "auto", mode: str | None = None) -> SlamConfig:
+    """The preset ``name``, or the hardware default (``gpu`` on CUDA, ``cpu-fast`` otherwise),
+    tuned for ``mode`` ("realtime" | "offline"; None: the preset's own mode)."""
     if name is None:
         cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
         name = "gpu" if cuda else "cpu-fast"
     if name not in PRESETS:
         raise ConfigError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
-    return PRESETS[name]()
+    return PRESETS[name]() if mode is None else PRESETS[name](mode)
