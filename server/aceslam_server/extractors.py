@@ -10,7 +10,6 @@ no longer match. The model is the openly licensed XFeat network: these endpoints
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -21,6 +20,7 @@ from typing import Annotated
 
 import anyio.to_thread
 from aceslam.config import FeatureConfig
+from aceslam.features import sha256_file
 from aceslam.onnx_export import export_extractor
 from aceslam_client.models import ExtractorInfo, ExtractorList
 from fastapi import APIRouter, FastAPI, Request, Response
@@ -37,13 +37,6 @@ ONNX_MEDIA_TYPE = "application/octet-stream"
 EXPORTABLE: dict[str, FeatureConfig] = {"xfeat-dense": FeatureConfig(kind="xfeat")}
 EXTRACTOR_ID = PathParam(min_length=1, max_length=64, pattern=r"^[a-z0-9][a-z0-9._-]*$")
 
-
-def _sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 class ExtractorStore:
@@ -78,7 +71,7 @@ class ExtractorStore:
         except (OSError, ValueError) as e:
             log.warning("ignoring unreadable extractor sidecar %s: %s", sidecar, e)
             return None
-        if _sha256_file(model) != info.onnx_sha256:
+        if sha256_file(model) != info.onnx_sha256:
             log.warning("extractor model %s does not match its sidecar: exporting again", model)
             return None
         return info
