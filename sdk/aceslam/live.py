@@ -29,7 +29,7 @@ from .config import SlamConfig
 from .errors import AceSlamError, InputError
 from .features import FrameFeatures
 from .ransac import RelocResult
-from .runner import _Mailbox
+from .runner import Mailbox
 from .slam import AceSlam, FrameResult, Keyframe
 from .trajectory import Trajectory, poses_from_list
 
@@ -155,7 +155,7 @@ class LiveSlam:
             torch.manual_seed(config.seed)
             self.system = AceSlam(config, descriptor_dim, device)
         self._on_result = on_result
-        self._mailbox = _Mailbox()
+        self._mailbox = Mailbox()
         self._online: list[FrameResult] = []
         self._error: BaseException | None = None
         self._last_taken_t = -np.inf

@@ -78,8 +78,12 @@ class SlamRun:
         )
 
 
-class _Mailbox:
-    """One-slot handover from the extraction thread; a newer item replaces an unconsumed one."""
+class Mailbox:
+    """One-slot handover of frames to the tracking/mapping thread.
+
+    A newer item replaces an unconsumed one (counted in ``replaced``: a skipped frame). Used by
+    the real-time runner and by :mod:`aceslam.live`.
+    """
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
@@ -187,7 +191,7 @@ def _run_offline(sequence, extractor, system, timer, progress):
 def _run_realtime(sequence, extractor, system, timer, progress):
     stamps = np.asarray(sequence.timestamps_F, dtype=np.float64)
     rel = stamps - stamps[0]
-    mailbox = _Mailbox()
+    mailbox = Mailbox()
     online: list[FrameResult] = []
     start = time.perf_counter()
 

@@ -27,7 +27,7 @@ import anyio.to_thread
 import numpy as np
 from aceslam.artifact import build_artifact, serialize
 from aceslam.errors import AceSlamError
-from aceslam.features import _xfeat_weights_path, sha256_file
+from aceslam.features import xfeat_weights_path, sha256_file
 from aceslam.keys import PRIVATE_KEY_NAME, generate_keypair, key_id, load_private_key, public_key_pem
 from aceslam.live import LiveSlam, LiveSummary, frame_features, warm_up
 from aceslam.presets import preset_config
@@ -68,7 +68,7 @@ class SessionFailure(Exception):
 
 @functools.cache
 def _xfeat_weights_sha256() -> str:
-    return sha256_file(_xfeat_weights_path())
+    return sha256_file(xfeat_weights_path())
 
 
 #: extractors the server knows: id → (descriptor dim, weights SHA-256); others need the client's hash

@@ -8,7 +8,7 @@ import torch
 from aceslam.artifact import build_artifact, save_map
 from aceslam.cli import main
 from aceslam.config import HeadConfig
-from aceslam.features import XFeatDense, _xfeat_weights_path, sha256_file
+from aceslam.features import XFeatDense, xfeat_weights_path, sha256_file
 from aceslam.heads import build_head
 from aceslam.keys import load_private_key
 from aceslam.synthetic import SyntheticSequence, preset
@@ -25,7 +25,7 @@ def keys_dir(tmp_path, capsys):
 def _map_file(path, key_path, extractor_id=XFeatDense.extractor_id):
     torch.manual_seed(0)
     head = build_head(64, HeadConfig(hidden=32, layers=2, grid=8))
-    art = build_artifact(head, extractor_id, sha256_file(_xfeat_weights_path()), 64, {"feature_scale": 0.5})
+    art = build_artifact(head, extractor_id, sha256_file(xfeat_weights_path()), 64, {"feature_scale": 0.5})
     save_map(path, art, load_private_key(key_path) if key_path else None)
     return path
 

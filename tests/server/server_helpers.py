@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 
 from aceslam.artifact import build_artifact, serialize
 from aceslam.config import HeadConfig
-from aceslam.features import XFeatDense, _xfeat_weights_path, sha256_file
+from aceslam.features import XFeatDense, xfeat_weights_path, sha256_file
 from aceslam.heads import build_head
 from aceslam.keys import generate_keypair, load_private_key
 from aceslam.sequence import RGBDSequence
@@ -74,7 +74,7 @@ def tiny_map(signing_key=None, descriptor_dim: int = 64, seed: int = 0) -> bytes
     """A valid artifact with a random small head (untrained): fast, for API tests."""
     torch.manual_seed(seed)
     head = build_head(descriptor_dim, HeadConfig(hidden=32, layers=2, grid=8))
-    art = build_artifact(head, XFeatDense.extractor_id, sha256_file(_xfeat_weights_path()), descriptor_dim, {"feature_scale": 0.5})
+    art = build_artifact(head, XFeatDense.extractor_id, sha256_file(xfeat_weights_path()), descriptor_dim, {"feature_scale": 0.5})
     return serialize(art, signing_key)
 
 
