@@ -20,10 +20,11 @@ def cpu_fast(mode: str = "realtime") -> SlamConfig:
     where steps are not scarce, the default (grid 16) head is kept."""
     if mode == "offline":
         return SlamConfig(preset="cpu-fast", mode="offline")
-    # Measured in real time on this 2-core CPU (150 frames, 2 runs each): TriMLP grid 8 halves the
-    # map step (4.2 → 2.2 ms) and the relocalization (7.5 → 3.5 ms with prior-first), so the map
-    # gets 2x the steps: keyframe ATE synthetic 6.7 → 5.7 cm, fr1/rpy 25 → 18 cm. Offline, where
-    # steps are not scarce, grid 16 is more accurate (fr1/rpy 5.3 vs 7.2 cm; 150 frames).
+    # Measured in real time on this 2-core CPU (150 frames): TriMLP grid 8 halves the map step
+    # (4.2 → 2.2 ms) and the relocalization (7.5 → 3.5 ms with prior-first), so the map gets 2x
+    # the steps and is half the size; keyframe ATE moved within run-to-run noise (synthetic 7.3 cm
+    # mean of 4 runs vs 6.7 cm of 2; fr1/rpy 21.9 vs 25.2 cm). Offline, where steps are not
+    # scarce, grid 16 is more accurate (fr1/rpy 5.3 vs 7.2 cm; 150 frames).
     return SlamConfig(preset="cpu-fast").with_overrides(head={"grid": 8}, ransac={"prior_accept_ratio": 0.3})
 
 
