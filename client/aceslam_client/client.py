@@ -60,6 +60,13 @@ def _scale_of(info: MapInfo | None) -> float | None:
     return float(scale) if scale else None
 
 
+def _http_options(base_url: str, api_key: str | None, timeout) -> tuple[str, str | None, dict]:
+    """What both clients configure alike: URL, key (default ``$ACESLAM_API_KEY``), headers, timeout."""
+    url = base_url.rstrip("/")
+    key = api_key if api_key is not None else os.environ.get("ACESLAM_API_KEY")
+    return url, key, {"base_url": url, "headers": _headers(key), "timeout": timeout or calls.default_timeout()}
+
+
 class Client:
     """Blocking client. ``base_url`` e.g. ``http://127.0.0.1:8000``; ``api_key`` defaults to
     ``$ACESLAM_API_KEY``. Use as a context manager or call :meth:`close`."""
@@ -72,10 +79,8 @@ class Client:
         timeout: httpx.Timeout | float | None = None,
         transport: httpx.BaseTransport | None = None,
     ) -> None:
-        self.base_url = base_url.rstrip("/")
-        self.api_key = api_key if api_key is not None else os.environ.get("ACESLAM_API_KEY")
-        self._http = httpx.Client(base_url=self.base_url, headers=_headers(self.api_key),
-                                  timeout=timeout or calls.default_timeout(), transport=transport)
+        self.base_url, self.api_key, kwargs = _http_options(base_url, api_key, timeout)
+        self._http = httpx.Client(transport=transport, **kwargs)
 
     def __enter__(self) -> "Client":
         return self
@@ -196,10 +201,8 @@ class AsyncClient:
         timeout: httpx.Timeout | float | None = None,
         transport: httpx.AsyncBaseTransport | None = None,
     ) -> None:
-        self.base_url = base_url.rstrip("/")
-        self.api_key = api_key if api_key is not None else os.environ.get("ACESLAM_API_KEY")
-        self._http = httpx.AsyncClient(base_url=self.base_url, headers=_headers(self.api_key),
-                                       timeout=timeout or calls.default_timeout(), transport=transport)
+        self.base_url, self.api_key, kwargs = _http_options(base_url, api_key, timeout)
+        self._http = httpx.AsyncClient(transport=transport, **kwargs)
 
     async def __aenter__(self) -> "AsyncClient":
         return self

@@ -5,18 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from aceslam.geometry import quat_xyzw_to_matrix  # the SDK as reference (tests may use torch)
 from aceslam_client import poses
 
 
 def _random_pose(rng) -> np.ndarray:
-    q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
-    x, y, z, w = q
-    R = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    R = quat_xyzw_to_matrix(rng.standard_normal(4))
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, rng.uniform(-3, 3, 3)
     return T

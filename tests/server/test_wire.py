@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from aceslam.geometry import quat_xyzw_to_matrix  # the SDK as reference
 from aceslam_client import wire
 from aceslam_client.wire import WireError, decode_query, encode_rgb_query, encode_rgbd_query
 
@@ -110,14 +111,8 @@ def test_quaternion_matches_the_rotation():
     for _ in range(50):
         q = rng.standard_normal(4)
         q /= np.linalg.norm(q)
-        x, y, z, w = q
-        R = np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])
-        got = wire.rotation_to_quaternion_xyzw(R)
-        assert got[3] >= 0 and np.allclose(got, q if w >= 0 else -q, atol=1e-9)
+        got = wire.rotation_to_quaternion_xyzw(quat_xyzw_to_matrix(q))
+        assert got[3] >= 0 and np.allclose(got, q if q[3] >= 0 else -q, atol=1e-9)
 
 
 def test_wire_module_imports_neither_torch_nor_the_sdk():
