@@ -81,7 +81,11 @@ class MappingConfig:
 
     keyframe_interval_s: float = 0.1  # σ
     keyframe_min_inlier_ratio: float = 0.2  # λ_min
-    window_local: int = 2  # W_L newest keyframes
+    # W_L newest keyframes. 4 rather than 2: more overlap pins each new keyframe, less drift.
+    # Measured offline, synthetic 300 frames (scene seed 7), SLAM seeds 0/1/2: 11.1/9.3/7.8 →
+    # 4.0/7.1/4.5 cm; scene seed 0: 7.6 → 5.7; moving object: 39 → 25; full fr1/rpy 8.2 → 9.4
+    # (one run). Real time, synthetic seeds 0/1: 33 / 36 → 32 / 22 cm.
+    window_local: int = 4
     window_global: int = 2  # W_G sampled older keyframes
     alpha: float = 1.0  # window sampling: p ∝ 1/|P| + α(1-λ)
     beta: float = 1.0  # feature sampling: p ∝ uniform + β(1-λ)
@@ -92,6 +96,12 @@ class MappingConfig:
     # a keyframe at the last pose (low λ, so the window favours it): lost tracking recovers
     max_consecutive_failures: int = 3
     bootstrap_steps: int = 40  # map steps on the first frame (real time: frames are skipped meanwhile)
+    # True (the paper): the sampled older keyframes of a window are relocalized and their poses
+    # moved. False: their poses stay as they were when they left the local window (anchors), only
+    # λ is refreshed. Measured offline (keyframe ATE, one run each): full fr1/rpy 15.3 / 9.4 →
+    # 8.2 / 9.8 cm (seeds 0 / 1), synthetic 300 frames 12.0 → 11.1 and 8.0 → 7.6 cm, and with 4
+    # cycles per frame 7.8 → 5.7 cm: a forgetting map no longer drags old poses with it.
+    refine_global_poses: bool = False
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
     # offline mode: extra cycles after the last frame, per keyframe (a global refinement pass)
     offline_final_cycles_per_keyframe: float = 0.0
@@ -117,6 +127,12 @@ class SlamConfig:
     # real time on a weak CPU: take at most this many frames per second from the camera (0 = as
     # many as extraction keeps up with), so tracking leaves time for mapping
     realtime_max_fps: float = 10.0
+    # real time: the extraction thread, idle between frames, selects and relocalizes the next
+    # optimisation window against the map as it is then, so the tracking/mapping thread spends
+    # its time on map steps. Off: measured (300 frames, SLAM seeds 0-3) 1.1-1.4x the map steps,
+    # but synthetic keyframe ATE 32.6 → 43.2 cm mean (fr1/rpy seeds 2/3: 23.1 / 19.7 → 16.1 /
+    # 19.3 cm): the stale window hurts more than the extra steps help
+    realtime_async_window: bool = False
     device: str = "auto"
     seed: int = 0
     preset: str = "default"

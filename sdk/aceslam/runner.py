@@ -197,6 +197,7 @@ def _run_realtime(sequence, extractor, system, timer, progress):
 
     max_fps = system.config.realtime_max_fps
     min_interval = 1.0 / max_fps if max_fps > 0 else 0.0
+    use_idle_time = system.config.realtime_async_window
 
     def camera_and_extraction() -> None:
         last, last_taken_at = -1, -np.inf
@@ -204,11 +205,13 @@ def _run_realtime(sequence, extractor, system, timer, progress):
             while last < len(rel) - 1:
                 now = time.perf_counter() - start
                 if now - last_taken_at < min_interval and rel[-1] > now:
-                    time.sleep(min_interval - (now - last_taken_at))
+                    if not (use_idle_time and system.prepare_window()):
+                        time.sleep(min_interval - (now - last_taken_at))
                     continue
                 newest = int(np.searchsorted(rel, now, side="right")) - 1
                 if newest <= last:
-                    time.sleep(max(0.0, min(rel[last + 1] - now, 0.05)))
+                    if not (use_idle_time and system.prepare_window()):
+                        time.sleep(max(0.0, min(rel[last + 1] - now, 0.05)))
                     continue
                 last_taken_at = now
                 mailbox.put(_extract(sequence, extractor, newest, timer))

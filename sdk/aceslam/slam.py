@@ -11,6 +11,7 @@ interruption by frame insertion).
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass
 from typing import Callable
 
@@ -66,6 +67,11 @@ class AceSlam:
         self.samples_seen = 0
         self._last_keyframe_t = -np.inf
         self._failures = 0  # consecutive frames that failed to relocalize
+        # a window selected and relocalized by another thread (prepare_window), own random streams
+        self._prepared: tuple[list[Keyframe], list[bool], list[RelocResult]] | None = None
+        self._prepared_lock = threading.Lock()
+        self._prep_rng = np.random.default_rng([config.seed, 1])
+        self._prep_generator = torch.Generator(device="cpu").manual_seed(config.seed + 1)
 
     @property
     def initialized(self) -> bool:
@@ -73,9 +79,16 @@ class AceSlam:
 
     # --- tracking -----------------------------------------------------------------------------
 
-    def relocalize(self, feats: FrameFeatures, prior_world_from_cam: np.ndarray | None = None) -> RelocResult:
-        """Pose of a frame against the current map, from scratch (``prior`` joins as a hypothesis)."""
+    def relocalize(
+        self,
+        feats: FrameFeatures,
+        prior_world_from_cam: np.ndarray | None = None,
+        generator: torch.Generator | None = None,
+    ) -> RelocResult:
+        """Pose of a frame against the current map, from scratch (``prior`` joins as a hypothesis).
+        ``generator``: random stream (default: the system's; another thread passes its own)."""
         cfg = self.config.ransac
+        generator = generator or self.generator
         desc, pts = feats.descriptors_ND, feats.points_cam_N3
         if len(feats) > cfg.max_points:  # score a random subset: the MLP pass is the cost
             keep = torch.randperm(len(feats), generator=self.generator)[: cfg.max_points].to(self.device)
@@ -125,24 +138,59 @@ class AceSlam:
     # --- mapping ------------------------------------------------------------------------------
 
     def cycle(self) -> None:
-        """One optimisation cycle: sample the window, relocalize it, then ``N_B`` map steps."""
+        """One optimisation cycle: sample the window, relocalize it, then ``N_B`` map steps.
+
+        When another thread has prepared the window (:meth:`prepare_window`), its relocalizations
+        are applied here instead of being computed.
+        """
         if not self.initialized:
             return
         mcfg = self.config.mapping
-        with self.timer.stage("window_select"):
-            ratios = np.array([k.inlier_ratio for k in self.keyframes])
-            idx = select_window(ratios, mcfg.window_local, mcfg.window_global, mcfg.alpha, self.rng)
-            window = [self.keyframes[i] for i in idx]
-            if self.latest is not None and all(self.latest is not w for w in window):
-                window.append(self.latest)
-        for kf in window:
-            with self.timer.stage("window_relocalize"):
-                r = self.relocalize(kf.features, kf.world_from_cam)
-            if r.success:
+        with self._prepared_lock:
+            prepared, self._prepared = self._prepared, None
+        if prepared is None:
+            with self.timer.stage("window_select"):
+                window, movable = self._select_window(self.rng)
+            results: list[RelocResult | None] = [None] * len(window)
+        else:
+            window, movable, results = prepared
+        for kf, may_move, r in zip(window, movable, results):
+            if r is None:
+                with self.timer.stage("window_relocalize"):
+                    r = self.relocalize(kf.features, kf.world_from_cam)
+            if r.success and may_move:
                 kf.world_from_cam = r.world_from_cam
             kf.inlier_ratio = r.inlier_ratio
             self._poll()
+        if self.latest is not None and all(self.latest is not w for w in window):
+            window.append(self.latest)  # newer than the prepared window: tracked on insertion
         self._map_steps(window, mcfg.steps_per_cycle, poll=True)
+
+    def prepare_window(self) -> bool:
+        """Select and relocalize the next cycle's window now (for a thread with idle time, such
+        as real-time extraction between frames). False when one is already waiting."""
+        if not self.initialized or self._prepared is not None:
+            return False
+        with self.timer.stage("window_prepare"):
+            window, movable = self._select_window(self._prep_rng)
+            results = [self.relocalize(kf.features, kf.world_from_cam, self._prep_generator) for kf in window]
+        with self._prepared_lock:
+            self._prepared = (window, movable, results)
+        return True
+
+    def _select_window(self, rng: np.random.Generator) -> tuple[list[Keyframe], list[bool]]:
+        """The window (keyframes, then the latest frame) and, per frame, whether its pose may move."""
+        mcfg = self.config.mapping
+        ratios = np.array([k.inlier_ratio for k in list(self.keyframes)])
+        idx = select_window(ratios, mcfg.window_local, mcfg.window_global, mcfg.alpha, rng)
+        local = set(idx[-mcfg.window_local :]) if mcfg.window_local > 0 else set()
+        window = [self.keyframes[i] for i in idx]
+        movable = [mcfg.refine_global_poses or i in local for i in idx]
+        latest = self.latest
+        if latest is not None and all(latest is not w for w in window):
+            window.append(latest)
+            movable.append(True)
+        return window, movable
 
     def _map_steps(self, frames: list[Keyframe], steps: int, poll: bool) -> None:
         mcfg = self.config.mapping

@@ -1,0 +1,67 @@
+"""Bookkeeping of one optimisation cycle: which window frames have their poses moved."""
+
+import numpy as np
+import pytest
+import torch
+
+from aceslam.config import SlamConfig
+from aceslam.features import FrameFeatures
+from aceslam.ransac import RelocResult
+from aceslam.slam import AceSlam
+
+
+def _frame(i: int, rng: np.random.Generator) -> FrameFeatures:
+    n = 64
+    return FrameFeatures(
+        index=i,
+        timestamp=0.2 * i,  # every frame is past the keyframe interval: all become keyframes
+        descriptors_ND=torch.as_tensor(rng.normal(size=(n, 8)), dtype=torch.float32),
+        points_cam_N3=torch.as_tensor(rng.uniform(-1, 1, size=(n, 3)) + [0, 0, 2], dtype=torch.float32),
+        pixels_N2=np.zeros((n, 2), np.float32),
+        colors_N3=np.zeros((n, 3), np.uint8),
+    )
+
+
+def _system(refine_global: bool, frames: int = 8) -> AceSlam:
+    cfg = SlamConfig(mode="offline").with_overrides(
+        mapping={"refine_global_poses": refine_global, "window_local": 2, "window_global": 2, "bootstrap_steps": 1}
+    )
+    system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
+    rng = np.random.default_rng(0)
+    # tracking is not under test: every new frame localizes at the last pose
+    system.relocalize = lambda feats, prior=None: RelocResult(True, prior.copy(), 0.9, 58, 64)
+    for i in range(frames):
+        system.insert(_frame(i, rng))
+    # every relocalization "succeeds" with a pose 1 m away: any pose the cycle may move, moves
+    moved = np.eye(4)
+    moved[0, 3] = 1.0
+    system.relocalize = lambda feats, prior=None, generator=None: RelocResult(True, prior @ moved, 0.5, 32, 64)
+    return system
+
+
+@pytest.mark.parametrize("refine_global", [False, True])
+def test_cycle_moves_global_keyframe_poses_only_when_configured(refine_global):
+    system = _system(refine_global)
+    assert len(system.keyframes) == 8
+    before = [kf.world_from_cam.copy() for kf in system.keyframes]
+    system.cycle()
+    changed = [not np.array_equal(b, kf.world_from_cam) for b, kf in zip(before, system.keyframes)]
+    assert changed[-2:] == [True, True]  # the newest W_L are always refined
+    old = changed[:-2]
+    assert sum(old) == (2 if refine_global else 0)  # W_G sampled older keyframes
+    # λ is refreshed for every window frame either way (it drives window and feature sampling)
+    assert sum(kf.inlier_ratio == 0.5 for kf in system.keyframes[:-2]) == 2
+
+
+def test_a_prepared_window_is_applied_without_relocalizing_again():
+    system = _system(refine_global=False)
+    assert system.prepare_window()
+    assert not system.prepare_window()  # one waits already
+    calls = []
+    system.relocalize = lambda feats, prior=None, generator=None: calls.append(1)
+    before = [kf.world_from_cam.copy() for kf in system.keyframes]
+    system.cycle()
+    assert calls == []
+    changed = [not np.array_equal(b, kf.world_from_cam) for b, kf in zip(before, system.keyframes)]
+    assert changed == [False] * 6 + [True, True]  # W_L = 2 newest moved, W_G = 2 older kept
+    assert system.map_steps_done > 1  # the cycle trained the map
