@@ -5,7 +5,7 @@ Runs the synthetic static and dynamic scenes and ../shared/data/{tum_fr1_rpy,bon
 odometry (hybrid term) on the same sequences when open3d is installed (``pip install
 'aceslam[bench]'``; needs libusb-1.0). Prints one table and writes JSON.
 
-    python benchmarks/slam.py [--modes realtime offline] [--heads trimlp hommlp] [--max-frames N]
+    python benchmarks/slam.py [--modes realtime offline] [--heads trimlp hommlp] [--max-frames N] [--seeds N]
 """
 
 from __future__ import annotations
@@ -80,6 +80,13 @@ def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
     }
 
 
+def _mean(runs: list[dict]) -> dict:
+    """Mean of each number over the seeds, plus the keyframe ATE of every seed (``ate_runs_m``)."""
+    out = {k: (None if any(r[k] is None for r in runs) else sum(r[k] for r in runs) / len(runs)) for k in runs[0]}
+    out["ate_runs_m"] = [r["ate_m"] for r in runs]
+    return out
+
+
 def _ate(gt, traj) -> float | None:
     """ATE, or None when tracking was lost so early that fewer than 3 poses exist."""
     try:
@@ -102,6 +109,8 @@ def run_peer(seq) -> dict | None:
 
 
 def fmt(v, d=3):
+    if isinstance(v, list):
+        return " / ".join(fmt(x, d) for x in v)
     return "-" if v is None else (f"{v:.{d}f}" if isinstance(v, float) else str(v))
 
 
@@ -112,7 +121,8 @@ def main() -> None:
     ap.add_argument("--sequences", nargs="+", default=["synthetic-static", "synthetic-dynamic", "tum_fr1_rpy", "bonn_crowd_head"])
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--no-peer", action="store_true")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="first SLAM seed")
+    ap.add_argument("--seeds", type=int, default=1, help="runs per row (seeds seed..seed+N-1); numbers are means")
     ap.add_argument("--json", type=Path, default=Path("benchmarks/results/slam.json"))
     args = ap.parse_args()
     rows = []
@@ -122,17 +132,19 @@ def main() -> None:
             seq = materialise(name, raw, tmp)
             for mode in args.modes:
                 for head in args.heads:
-                    t0 = time.time()
-                    r = run_ours(seq, mode, head, args.seed, tmp)
-                    rows.append({"sequence": name, "method": f"ace-slam {head}", "mode": mode, **r})
-                    print(f"# {name} {mode} {head}: {json.dumps(r)} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+                    runs = []
+                    for seed in range(args.seed, args.seed + args.seeds):
+                        t0 = time.time()
+                        runs.append(run_ours(seq, mode, head, seed, tmp))
+                        print(f"# {name} {mode} {head} seed {seed}: {json.dumps(runs[-1])} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+                    rows.append({"sequence": name, "method": f"ace-slam {head}", "mode": mode, **_mean(runs)})
             if not args.no_peer:
                 p = run_peer(seq)
                 if p:
                     print(f"# {name} open3d: {json.dumps(p)}", file=sys.stderr, flush=True)
                     rows.append({"sequence": name, "method": "open3d f2f hybrid", "mode": "every frame", "ate_m": p["ate_m"], "ms_per_frame": p["ms_per_frame"]})
     hw = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, {'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'CPU only'}"
-    cols = ["sequence", "method", "mode", "ate_m", "online_ate_m", "rt_factor", "frames_pct", "ms_features", "ms_reloc", "ms_map_step", "ms_per_frame", "map_kb"]
+    cols = ["sequence", "method", "mode", "ate_m", "ate_runs_m", "online_ate_m", "rt_factor", "frames_pct", "ms_features", "ms_reloc", "ms_map_step", "ms_per_frame", "map_kb"]
     print(f"\nhardware: {hw}\n")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))

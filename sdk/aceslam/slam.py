@@ -91,11 +91,11 @@ class AceSlam:
         generator = generator or self.generator
         desc, pts = feats.descriptors_ND, feats.points_cam_N3
         if len(feats) > cfg.max_points:  # score a random subset: the MLP pass is the cost
-            keep = torch.randperm(len(feats), generator=self.generator)[: cfg.max_points].to(self.device)
+            keep = torch.randperm(len(feats), generator=generator)[: cfg.max_points].to(self.device)
             desc, pts = desc[keep], pts[keep]
         with torch.no_grad():
             world = self.head(desc)
-        return ransac_pose(pts, world, cfg, self.generator, prior_world_from_cam)
+        return ransac_pose(pts, world, cfg, generator, prior_world_from_cam)
 
     def insert(self, feats: FrameFeatures) -> FrameResult:
         """Take a new frame: relocalize it, decide whether it becomes a keyframe."""
