@@ -17,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+# benchmarks/profile.py must not shadow the stdlib module torch imports
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
 from aceslam.device import resolve_device
 from aceslam.evaluation import ate_rmse
 from aceslam.features import build_extractor

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import torch
-
 from aceslam.config import SlamConfig
 from aceslam.features import FrameFeatures
 from aceslam.ransac import RelocResult
