@@ -64,3 +64,19 @@ def test_a_prepared_window_is_applied_without_relocalizing_again():
     changed = [not np.array_equal(b, kf.world_from_cam) for b, kf in zip(before, system.keyframes)]
     assert changed == [False] * 6 + [True, True]  # W_L = 2 newest moved, W_G = 2 older kept
     assert system.map_steps_done > 1  # the cycle trained the map
+
+
+@pytest.mark.parametrize("async_window", [False, True])
+def test_realtime_run_with_and_without_window_preparation(async_window):
+    from aceslam.runner import run_slam
+    from aceslam.synthetic import SyntheticSequence, preset
+
+    seq = SyntheticSequence(preset("tiny"))  # 30 frames at 30 Hz: one second of wall clock
+    cfg = SlamConfig(mode="realtime", realtime_async_window=async_window)
+    run = run_slam(seq, cfg)
+    indices = [r.index for r in run.online]
+    assert indices == sorted(set(indices)) and 0 < len(indices) <= len(seq)
+    assert len(run.final) == len(run.system.keyframes) >= 1
+    prepared = run.timer.summary().get("window_prepare", {}).get("calls", 0)
+    # the extraction thread has idle time between frames on a 160x120 scene: it prepares windows
+    assert (prepared > 0) == async_window
