@@ -25,10 +25,9 @@ from aceslam.evaluation import ate_rmse
 from aceslam.features import build_extractor
 from aceslam.geometry import invert_pose
 from aceslam.presets import preset_config
-from aceslam.runner import run_slam
+from aceslam.runner import keyframe_trajectory, run_slam
 from aceslam.slam import AceSlam
 from aceslam.synthetic import SyntheticSequence, preset
-from aceslam.trajectory import poses_from_list
 from aceslam.tum import TumSequence
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -84,9 +83,7 @@ def run_oracle(seq, cfg) -> float:
         system.insert(extractor.extract(seq.frame(i), seq.intrinsics))
         for _ in range(cfg.mapping.offline_cycles_per_frame):
             system.cycle()
-    final = system.final_keyframe_results()
-    traj = poses_from_list([kf.features.timestamp for kf, _ in final], [r.world_from_cam if r.success else kf.world_from_cam for kf, r in final])
-    return ate_rmse(seq.ground_truth, traj).rmse_m
+    return ate_rmse(seq.ground_truth, keyframe_trajectory(system.final_keyframe_results())).rmse_m
 
 
 def main() -> None:

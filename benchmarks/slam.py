@@ -125,6 +125,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=1, help="runs per row (seeds seed..seed+N-1); numbers are means")
     ap.add_argument("--json", type=Path, default=Path("benchmarks/results/slam.json"))
     args = ap.parse_args()
+    if args.seeds < 1:
+        ap.error("--seeds must be at least 1")
     rows = []
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)

@@ -72,10 +72,15 @@ class SlamRun:
 
     @property
     def keyframe_trajectory(self) -> Trajectory:
-        return poses_from_list(
-            [kf.features.timestamp for kf, _ in self.final],
-            [r.world_from_cam if r.success else kf.world_from_cam for kf, r in self.final],
-        )
+        return keyframe_trajectory(self.final)
+
+
+def keyframe_trajectory(final: list[tuple[Keyframe, RelocResult]]) -> Trajectory:
+    """Keyframes relocalized against the final map (their last pose where that failed)."""
+    return poses_from_list(
+        [kf.features.timestamp for kf, _ in final],
+        [r.world_from_cam if r.success else kf.world_from_cam for kf, r in final],
+    )
 
 
 class Mailbox:
