@@ -24,6 +24,10 @@ class FeatureConfig:
     kind: str = "xfeat"
     scale: float = 0.5
     max_keypoints: int = 2048  # xfeat-sparse: top-k keypoints per frame
+    # xfeat (dense): also this many XFeat keypoints per frame (sub-pixel, from the same backbone
+    # pass) for tracking matches; they never train the map (0 = none). Offline keyframe ATE,
+    # 300 frames, 512 → 1024: synthetic 3.6 → 2.6 cm, fr1/rpy 5.2 → 4.0; 2048: no better
+    track_keypoints: int = 1024
     ace_weights: str | None = None  # path to user-supplied ACE encoder weights (never bundled)
     num_threads: int = 1  # torch threads of the extraction thread
 
@@ -69,6 +73,12 @@ class RansacConfig:
     # with a prior pose: refine it alone first and keep it when its inlier ratio reaches this,
     # skipping the random hypotheses (0 = always run them)
     prior_accept_ratio: float = 0.0
+    # with tracking matches: inlier threshold of the refinement after the best hypothesis (0 = τ).
+    # Moving content within τ of the right pose otherwise biases every step: synthetic walking
+    # person, offline keyframe ATE 24.5 → 6.9 cm (fr1/rpy 4.5 → 5.0, static synthetic 3.7 → 2.5)
+    refine_threshold_m: float = 0.05
+    # weight of a match inlier against a map inlier in the refinement (5: no better, measured)
+    extra_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.hypotheses < 1 or self.inlier_threshold_m <= 0 or self.max_points < 3:
@@ -105,6 +115,15 @@ class MappingConfig:
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
     # offline mode: extra cycles after the last frame, per keyframe (a global refinement pass)
     offline_final_cycles_per_keyframe: float = 0.0
+    # tracking: matches of tracking keypoints (mutual nearest neighbours at least this similar)
+    # between a frame and the keyframe before it join the map's correspondences in RANSAC, so a
+    # young or coarse map no longer drags poses (1.0 = off). Offline keyframe ATE, 300 frames:
+    # synthetic 4.0 → 2.6 cm, fr1/rpy 6.4 → 4.5; real time synthetic 22 → 5.3, fr1/rpy 27 → 8.4
+    match_min_similarity: float = 0.7
+    # samples of anchor keyframes (older sampled ones whose poses stay) that the map contradicts
+    # by more than this are not trained on (0 = off). Measured (walking person, Bonn): 0.1 / 0.25
+    # m change ATE by -3 .. +1 cm, within the seed spread: off
+    anchor_gate_m: float = 0.0
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
 

@@ -52,6 +52,10 @@ class FrameFeatures:
     points_cam_N3: torch.Tensor
     pixels_N2: np.ndarray
     colors_N3: np.ndarray
+    # tracking keypoints (XFeat dense with ``track_keypoints`` > 0): sub-cell precise, matched
+    # between frames for extra tracking correspondences; they never train the map
+    track_descriptors_KD: torch.Tensor | None = None
+    track_points_K3: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return int(self.descriptors_ND.shape[0])
@@ -102,6 +106,10 @@ class FeatureExtractor(ABC):
     def _describe(self, gray_11HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Resized grayscale [0,1] image → (descriptors ``(N, D)``, pixels ``(N, 2)`` in that image)."""
 
+    def _track_keypoints(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """Tracking keypoints of the image last described (descriptors, pixels), or None."""
+        return None
+
     def extract(self, frame: RGBDFrame, intr: Intrinsics) -> FrameFeatures:
         if frame.rgb_HW3.shape[:2] != (intr.height, intr.width):
             raise InputError(
@@ -117,22 +125,36 @@ class FeatureExtractor(ABC):
             img = torch.from_numpy(gray).to(self.device, torch.float32).div_(255.0)[None, None]
         with StageTimer.maybe(self.timer, "features_net"), torch.inference_mode():
             desc, pix = self._describe(img)
-            pix_np = pix.float().cpu().numpy()
+            track = self._track_keypoints()
         with StageTimer.maybe(self.timer, "unproject"):
-            pix_full = ((pix_np + 0.5) / s - 0.5).astype(np.float32)
-            depth, color = sample_depth_and_color(frame, pix_full)
-            valid = np.isfinite(depth) & (depth > MIN_DEPTH_M) & (depth < MAX_DEPTH_M)
-            pix_full, depth, color = pix_full[valid], depth[valid], color[valid]
-            pts = unproject(pix_full, depth, intr)
-            valid_t = torch.from_numpy(valid).to(self.device)
+            desc, pix_full, pts, color = self._lift(frame, intr, desc, pix)
+            track_desc = track_pts = None
+            if track is not None:
+                track_desc, _, track_pts, _ = self._lift(frame, intr, *track)
         return FrameFeatures(
             index=frame.index,
             timestamp=frame.timestamp,
-            descriptors_ND=desc[valid_t].float().clone(),
-            points_cam_N3=torch.from_numpy(pts).to(self.device),
+            descriptors_ND=desc,
+            points_cam_N3=pts,
             pixels_N2=pix_full,
             colors_N3=color,
+            track_descriptors_KD=track_desc,
+            track_points_K3=track_pts,
         )
+
+    def _lift(
+        self, frame: RGBDFrame, intr: Intrinsics, desc_ND: torch.Tensor, pix_N2: torch.Tensor
+    ) -> tuple[torch.Tensor, np.ndarray, torch.Tensor, np.ndarray]:
+        """Features at resized-image pixels → those with valid depth: (descriptors, original-image
+        pixels, camera-frame points, colours)."""
+        s = self.config.scale
+        pix_full = ((pix_N2.float().cpu().numpy() + 0.5) / s - 0.5).astype(np.float32)
+        depth, color = sample_depth_and_color(frame, pix_full)
+        valid = np.isfinite(depth) & (depth > MIN_DEPTH_M) & (depth < MAX_DEPTH_M)
+        pix_full, depth, color = pix_full[valid], depth[valid], color[valid]
+        pts = torch.from_numpy(unproject(pix_full, depth, intr)).to(self.device)
+        valid_t = torch.from_numpy(valid).to(self.device)
+        return desc_ND[valid_t].float().clone(), pix_full, pts, color
 
 
 def xfeat_weights_path() -> Path:
@@ -187,9 +209,19 @@ class XFeatDense(_XFeatBase):
 
     def _describe(self, gray_11HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h, w = gray_11HW.shape[-2:]
-        feats = self.descriptor_map(gray_11HW[..., : h - h % 8, : w - w % 8])[0]  # (64, h/8, w/8)
-        d, gh, gw = feats.shape
-        return feats.reshape(d, -1).T, _cell_centres(gh, gw, feats.device)
+        x = gray_11HW[..., : h - h % 8, : w - w % 8]
+        raw = self._backbone(x)
+        feats = F.normalize(raw, dim=1)  # (1, 64, h/8, w/8), as descriptor_map
+        self._track = None
+        if self.config.track_keypoints > 0:  # the keypoint heads on the same backbone pass
+            n = self.net
+            kpt_logits = n.keypoint_head(n._unfold2d(n.norm(x), ws=8))
+            self._track = _top_keypoints(feats, kpt_logits, n.heatmap_head(raw), self.config.track_keypoints)
+        _, d, gh, gw = feats.shape
+        return feats[0].reshape(d, -1).T, _cell_centres(gh, gw, feats.device)
+
+    def _track_keypoints(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+        return getattr(self, "_track", None)
 
 
 class XFeatSparse(_XFeatBase):
@@ -199,24 +231,30 @@ class XFeatSparse(_XFeatBase):
         h, w = gray_11HW.shape[-2:]
         x = gray_11HW[..., : h - h % 32, : w - w % 32]
         feats, kpt_logits, heat = self.net(x)
-        feats = F.normalize(feats, dim=1)
-        # keypoint heatmap at full resolution (XFeat's get_kpts_heatmap), NMS 5x5, threshold 0.05
-        scores = F.softmax(kpt_logits, 1)[:, :64]
-        _, _, gh, gw = scores.shape
-        heatmap = scores.permute(0, 2, 3, 1).reshape(1, gh, gw, 8, 8).permute(0, 1, 3, 2, 4).reshape(1, 1, gh * 8, gw * 8)
-        local_max = F.max_pool2d(heatmap, 5, stride=1, padding=2)
-        mask = (heatmap == local_max) & (heatmap > 0.05)
-        yx = mask[0, 0].nonzero()
-        if len(yx) == 0:
-            return torch.zeros(0, 64, device=x.device), torch.zeros(0, 2, device=x.device)
-        pix = yx.flip(1).float()
-        rel = F.grid_sample(heat, _norm_grid(pix, gh * 8, gw * 8), mode="bilinear", align_corners=False)[0, 0, 0]
-        score = heatmap[0, 0, yx[:, 0], yx[:, 1]] * rel
-        top = torch.argsort(-score)[: self.config.max_keypoints]
-        pix = pix[top]
-        desc = F.grid_sample(feats, _norm_grid(pix, gh * 8, gw * 8), mode="bicubic", align_corners=False)
-        desc = F.normalize(desc[0, :, 0].T, dim=1)
-        return desc, pix
+        return _top_keypoints(F.normalize(feats, dim=1), kpt_logits, heat, self.config.max_keypoints)
+
+
+def _top_keypoints(
+    feats_1DHW: torch.Tensor, kpt_logits: torch.Tensor, heat: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """XFeat's keypoints: heatmap at full resolution (its get_kpts_heatmap), NMS 5×5, threshold
+    0.05, the ``k`` best by score × reliability; unit descriptors sampled bicubically there.
+    Returns (descriptors ``(K, 64)``, pixels ``(K, 2)``)."""
+    scores = F.softmax(kpt_logits, 1)[:, :64]
+    _, _, gh, gw = scores.shape
+    heatmap = scores.permute(0, 2, 3, 1).reshape(1, gh, gw, 8, 8).permute(0, 1, 3, 2, 4).reshape(1, 1, gh * 8, gw * 8)
+    local_max = F.max_pool2d(heatmap, 5, stride=1, padding=2)
+    mask = (heatmap == local_max) & (heatmap > 0.05)
+    yx = mask[0, 0].nonzero()
+    dev = feats_1DHW.device
+    if len(yx) == 0:
+        return torch.zeros(0, 64, device=dev), torch.zeros(0, 2, device=dev)
+    pix = yx.flip(1).float()
+    rel = F.grid_sample(heat, _norm_grid(pix, gh * 8, gw * 8), mode="bilinear", align_corners=False)[0, 0, 0]
+    score = heatmap[0, 0, yx[:, 0], yx[:, 1]] * rel
+    pix = pix[torch.argsort(-score)[:k]]
+    desc = F.grid_sample(feats_1DHW, _norm_grid(pix, gh * 8, gw * 8), mode="bicubic", align_corners=False)
+    return F.normalize(desc[0, :, 0].T, dim=1), pix
 
 
 def _norm_grid(pix_N2: torch.Tensor, h: int, w: int) -> torch.Tensor:

@@ -47,28 +47,40 @@ def ransac_pose(
     config: RansacConfig,
     generator: torch.Generator | None = None,
     prior_world_from_cam: np.ndarray | None = None,
+    extra_cam_K3: torch.Tensor | None = None,
+    extra_world_K3: torch.Tensor | None = None,
 ) -> RelocResult:
     """Robust ``world_from_cam`` from 3D–3D correspondences (same device, float32).
 
     ``prior_world_from_cam`` (optional) joins the random hypotheses, so a pose that is still the
-    best explanation is kept rather than replaced by a worse random one.
+    best explanation is kept rather than replaced by a worse random one. ``extra_*`` (optional):
+    more correspondences (e.g. descriptor matches to a posed keyframe) that are sampled, scored
+    and refined with the map's; λ and ``inliers`` count the map's points only, so they keep
+    saying how well the map explains the frame.
     """
     n = int(points_cam_N3.shape[0])
-    if n < max(3, config.min_inliers):
+    n_extra = 0 if extra_cam_K3 is None else int(extra_cam_K3.shape[0])
+    if n + n_extra < max(3, config.min_inliers):
         return _failed(n)
     dev = points_cam_N3.device
     if n > config.max_points:
         keep = torch.randperm(n, generator=generator, device=_gen_device(generator))[: config.max_points].to(dev)
         points_cam_N3, points_world_N3 = points_cam_N3[keep], points_world_N3[keep]
         n = config.max_points
+    if n_extra:
+        if n_extra > config.max_points:
+            keep = torch.randperm(n_extra, generator=generator, device=_gen_device(generator))[: config.max_points].to(dev)
+            extra_cam_K3, extra_world_K3 = extra_cam_K3[keep], extra_world_K3[keep]
+        points_cam_N3 = torch.cat([points_cam_N3, extra_cam_K3])
+        points_world_N3 = torch.cat([points_world_N3, extra_world_K3])
     thr2 = config.inlier_threshold_m**2
     if prior_world_from_cam is not None and config.prior_accept_ratio > 0:
         prior = torch.as_tensor(prior_world_from_cam, dtype=points_cam_N3.dtype, device=dev)
-        result = _refined(prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config)
+        result = _refined(prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config, n)
         if result.inlier_ratio >= config.prior_accept_ratio:
             return result
     h = config.hypotheses
-    idx = torch.randint(0, n, (h, 3), generator=generator, device=_gen_device(generator)).to(dev)
+    idx = torch.randint(0, int(points_cam_N3.shape[0]), (h, 3), generator=generator, device=_gen_device(generator)).to(dev)
     T = kabsch_batched(points_cam_N3[idx], points_world_N3[idx])  # (H, 4, 4)
     if prior_world_from_cam is not None:
         T = torch.cat([T, torch.as_tensor(prior_world_from_cam, dtype=T.dtype, device=dev)[None]])
@@ -76,24 +88,41 @@ def ransac_pose(
     pred = torch.einsum("hij,nj->hni", T[:, :3, :3], points_cam_N3) + T[:, None, :3, 3]
     inl = ((pred - points_world_N3[None]).square().sum(-1) < thr2)
     best = int(torch.argmax(inl.sum(1)))
-    return _refined(T[best], inl[best], points_cam_N3, points_world_N3, config)
+    return _refined(T[best], inl[best], points_cam_N3, points_world_N3, config, n)
 
 
 def _inliers(pose_44: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, thr2: float) -> torch.Tensor:
     return (cam_N3 @ pose_44[:3, :3].T + pose_44[:3, 3] - world_N3).square().sum(-1) < thr2
 
 
-def _refined(pose: torch.Tensor, mask: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, config: RansacConfig) -> RelocResult:
-    """Kabsch on the inliers, ``refine_iterations`` times; the typed result with its success flag."""
+def _refined(
+    pose: torch.Tensor, mask: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, config: RansacConfig, n_map: int
+) -> RelocResult:
+    """Kabsch on the inliers, ``refine_iterations`` times; the typed result with its success flag.
+    The first ``n_map`` points are the map's: λ and the inlier count are theirs."""
     thr2 = config.inlier_threshold_m**2
+    # with extra (precise) correspondences the refinement takes tighter inliers than τ, so
+    # near-misses (moving content) bias the pose less; the map's alone are too coarse for that
+    tight = config.refine_threshold_m > 0 and int(cam_N3.shape[0]) > n_map
+    refine2 = config.refine_threshold_m**2 if tight else thr2
+    weights = torch.full((int(cam_N3.shape[0]),), config.extra_weight, dtype=cam_N3.dtype, device=cam_N3.device)
+    weights[:n_map] = 1.0
     for _ in range(config.refine_iterations):
         if int(mask.sum()) < 3:
             break
-        pose = kabsch_batched(cam_N3[mask][None], world_N3[mask][None])[0]
-        mask = _inliers(pose, cam_N3, world_N3, thr2)
-    n = int(cam_N3.shape[0])
-    count = int(mask.sum())
-    ratio = count / n
+        pose = kabsch_batched(cam_N3[mask][None], world_N3[mask][None], weights[mask][None])[0]
+        mask = _inliers(pose, cam_N3, world_N3, refine2)
+    if refine2 != thr2:
+        mask = _inliers(pose, cam_N3, world_N3, thr2)  # λ is always counted at τ
+    total = int(cam_N3.shape[0])
+    count_all = int(mask.sum())
+    count = int(mask[:n_map].sum())
+    ratio = count / max(n_map, 1)
     pose_np = pose.double().cpu().numpy()
-    ok = count >= config.min_inliers and ratio >= config.min_inlier_ratio and bool(np.isfinite(pose_np).all())
-    return RelocResult(ok, pose_np, ratio, count, n)
+    # success on all correspondences: the extra ones may carry a frame the map cannot yet explain
+    ok = (
+        count_all >= config.min_inliers
+        and count_all / total >= config.min_inlier_ratio
+        and bool(np.isfinite(pose_np).all())
+    )
+    return RelocResult(ok, pose_np, ratio, count, n_map)

@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from .config import SlamConfig
 from .features import FrameFeatures
 from .heads import SceneHead, build_head
+from .matching import mutual_matches
 from .ransac import RelocResult, ransac_pose
 from .timing import StageTimer
 from .window import feature_counts, select_window
@@ -36,6 +37,10 @@ class Keyframe:
     features: FrameFeatures
     world_from_cam: np.ndarray
     inlier_ratio: float
+    # the keyframe that was newest when this frame came in, and the descriptor matches to it
+    # (indices here, indices there; computed once: descriptors never change)
+    ref: "Keyframe | None" = None
+    ref_matches: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 @dataclass(frozen=True)
@@ -84,9 +89,12 @@ class AceSlam:
         feats: FrameFeatures,
         prior_world_from_cam: np.ndarray | None = None,
         generator: torch.Generator | None = None,
+        frame: Keyframe | None = None,
     ) -> RelocResult:
         """Pose of a frame against the current map, from scratch (``prior`` joins as a hypothesis).
-        ``generator``: random stream (default: the system's; another thread passes its own)."""
+        ``generator``: random stream (default: the system's; another thread passes its own).
+        ``frame``: when given and matching is on, its descriptor matches to its reference
+        keyframe join the map's correspondences."""
         cfg = self.config.ransac
         generator = generator or self.generator
         desc, pts = feats.descriptors_ND, feats.points_cam_N3
@@ -95,15 +103,34 @@ class AceSlam:
             desc, pts = desc[keep], pts[keep]
         with torch.no_grad():
             world = self.head(desc)
-        return ransac_pose(pts, world, cfg, generator, prior_world_from_cam)
+        extra_cam, extra_world = self._reference_correspondences(frame)
+        return ransac_pose(pts, world, cfg, generator, prior_world_from_cam, extra_cam, extra_world)
+
+    def _reference_correspondences(self, frame: Keyframe | None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """``frame``'s matches to its reference keyframe as (camera points, world points at the
+        reference's current pose), or (None, None)."""
+        if frame is None or frame.ref is None or self.config.mapping.match_min_similarity >= 1.0:
+            return None, None
+        a, b = frame.features, frame.ref.features
+        if a.track_descriptors_KD is None or b.track_descriptors_KD is None:
+            return None, None  # only sub-cell keypoints: matched 8x8 cells bias motion toward zero
+        if frame.ref_matches is None:
+            frame.ref_matches = mutual_matches(
+                a.track_descriptors_KD, b.track_descriptors_KD, self.config.mapping.match_min_similarity
+            )
+        ia, ib = frame.ref_matches
+        T = torch.as_tensor(frame.ref.world_from_cam, dtype=torch.float32, device=self.device)
+        return a.track_points_K3[ia], b.track_points_K3[ib] @ T[:3, :3].T + T[:3, 3]
 
     def insert(self, feats: FrameFeatures) -> FrameResult:
         """Take a new frame: relocalize it, decide whether it becomes a keyframe."""
         if not self.initialized:
             return self._bootstrap(feats)
+        ref = self.keyframes[-1]
+        candidate = Keyframe(feats, np.eye(4), 0.0, ref=ref)
         with self.timer.stage("relocalize"):
             prior = self.latest.world_from_cam if self.latest is not None else None
-            r = self.relocalize(feats, prior)
+            r = self.relocalize(feats, prior, frame=candidate)
         pose = r.world_from_cam if r.success else prior
         mcfg = self.config.mapping
         self._failures = 0 if r.success else self._failures + 1
@@ -114,7 +141,8 @@ class AceSlam:
             (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s)
             or (r.inlier_ratio < mcfg.keyframe_min_inlier_ratio)
         )
-        frame = Keyframe(feats, pose.copy(), r.inlier_ratio)
+        frame = candidate
+        frame.world_from_cam, frame.inlier_ratio = pose.copy(), r.inlier_ratio
         if usable:
             self._failures = 0
             self.latest = frame
@@ -157,14 +185,15 @@ class AceSlam:
         for kf, may_move, r in zip(window, movable, results):
             if r is None:
                 with self.timer.stage("window_relocalize"):
-                    r = self.relocalize(kf.features, kf.world_from_cam)
+                    r = self.relocalize(kf.features, kf.world_from_cam, frame=kf if may_move else None)
             if r.success and may_move:
                 kf.world_from_cam = r.world_from_cam
             kf.inlier_ratio = r.inlier_ratio
             self._poll()
         if self.latest is not None and all(self.latest is not w for w in window):
             window.append(self.latest)  # newer than the prepared window: tracked on insertion
-        self._map_steps(window, mcfg.steps_per_cycle, poll=True)
+            movable.append(True)
+        self._map_steps(window, mcfg.steps_per_cycle, poll=True, anchors=[not m for m in movable])
 
     def prepare_window(self) -> bool:
         """Select and relocalize the next cycle's window now (for a thread with idle time, such
@@ -173,7 +202,10 @@ class AceSlam:
             return False
         with self.timer.stage("window_prepare"):
             window, movable = self._select_window(self._prep_rng)
-            results = [self.relocalize(kf.features, kf.world_from_cam, self._prep_generator) for kf in window]
+            results = [
+                self.relocalize(kf.features, kf.world_from_cam, self._prep_generator, frame=kf if m else None)
+                for kf, m in zip(window, movable)
+            ]
         with self._prepared_lock:
             self._prepared = (window, movable, results)
         return True
@@ -185,37 +217,56 @@ class AceSlam:
         idx = select_window(ratios, mcfg.window_local, mcfg.window_global, mcfg.alpha, rng)
         local = set(idx[-mcfg.window_local :]) if mcfg.window_local > 0 else set()
         window = [self.keyframes[i] for i in idx]
-        movable = [mcfg.refine_global_poses or i in local for i in idx]
+        # the first keyframe defines the world frame: it never moves (else the frame slips
+        # with the young map: measured 15 cm in the first frame of a synthetic run)
+        movable = [i > 0 and (mcfg.refine_global_poses or i in local) for i in idx]
         latest = self.latest
         if latest is not None and all(latest is not w for w in window):
             window.append(latest)
             movable.append(True)
         return window, movable
 
-    def _map_steps(self, frames: list[Keyframe], steps: int, poll: bool) -> None:
+    def _map_steps(self, frames: list[Keyframe], steps: int, poll: bool, anchors: list[bool] | None = None) -> None:
         mcfg = self.config.mapping
         with self.timer.stage("feature_sampling"):
-            desc, target = self._sample(frames, mcfg.batch_size * steps)
+            desc, target = self._sample(frames, mcfg.batch_size * steps, anchors)
         for s in range(steps):
+            sl = slice(s * mcfg.batch_size, (s + 1) * mcfg.batch_size)
+            if sl.start >= len(desc):
+                break
             with self.timer.stage("map_step"):
-                sl = slice(s * mcfg.batch_size, (s + 1) * mcfg.batch_size)
                 self._step(desc[sl], target[sl])
             if poll:
                 self._poll()
 
-    def _sample(self, frames: list[Keyframe], total: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Draw ``total`` (descriptor, world target) pairs from ``frames`` with their poses fixed."""
+    def _sample(
+        self, frames: list[Keyframe], total: int, anchors: list[bool] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Draw ``total`` (descriptor, world target) pairs from ``frames`` with their poses fixed.
+
+        ``anchors`` (per frame): samples of an anchor frame that the map already contradicts by
+        more than ``anchor_gate_m`` are dropped, so content that has moved since (people) stops
+        pulling the map back; the newest frames still teach new content, gated or not.
+        """
+        mcfg = self.config.mapping
         sizes = np.array([len(f.features) for f in frames])
         ratios = np.array([f.inlier_ratio for f in frames])
-        counts = feature_counts(sizes, ratios, total, self.config.mapping.beta, self.rng)
+        counts = feature_counts(sizes, ratios, total, mcfg.beta, self.rng)
+        anchors = anchors or [False] * len(frames)
         descs, targets = [], []
-        for f, c in zip(frames, counts):
+        for f, c, anchor in zip(frames, counts, anchors):
             if c == 0:
                 continue
             i = torch.randint(0, len(f.features), (int(c),), generator=self.generator).to(self.device)
             T = torch.as_tensor(f.world_from_cam, dtype=torch.float32, device=self.device)
-            descs.append(f.features.descriptors_ND[i])
-            targets.append(f.features.points_cam_N3[i] @ T[:3, :3].T + T[:3, 3])
+            d = f.features.descriptors_ND[i]
+            t = f.features.points_cam_N3[i] @ T[:3, :3].T + T[:3, 3]
+            if anchor and mcfg.anchor_gate_m > 0:
+                with torch.no_grad():
+                    keep = (self.head(d) - t).square().sum(-1) < mcfg.anchor_gate_m**2
+                d, t = d[keep], t[keep]
+            descs.append(d)
+            targets.append(t)
         desc, target = torch.cat(descs), torch.cat(targets)
         perm = torch.randperm(len(desc), generator=self.generator).to(self.device)
         return desc[perm], target[perm]

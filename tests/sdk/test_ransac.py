@@ -61,3 +61,27 @@ def test_prior_first_keeps_a_good_prior_and_falls_back_on_a_bad_one():
     r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), prior_world_from_cam=far)
     d = invert_pose(T) @ r.world_from_cam
     assert r.success and np.linalg.norm(d[:3, 3]) < 0.01  # recovered by the random hypotheses
+
+
+def test_extra_correspondences_rescue_a_frame_the_map_cannot_explain_and_lambda_stays_the_maps():
+    cam, world, T = _scene(11, n=1000, outlier_frac=0.97)  # a young map: 3% right
+    cfg = RansacConfig(min_inlier_ratio=0.1)
+    alone = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0))
+    assert not alone.success
+    extra_cam, extra_world, _ = _scene(11, n=400, outlier_frac=0.1, noise=0.002)  # matches: precise
+    r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), None, extra_cam, extra_world)
+    d = invert_pose(T) @ r.world_from_cam
+    assert r.success and np.linalg.norm(d[:3, 3]) < 0.005
+    assert r.num_points == 1000 and r.inlier_ratio < 0.06  # λ counts the map's points only
+
+
+def test_tight_refinement_ignores_near_misses_of_moving_content():
+    extra_cam, extra_world, T = _scene(12, n=600, outlier_frac=0.0, noise=0.002)
+    extra_world[:150] += torch.tensor([0.06, 0.0, 0.0])  # a quarter moved 6 cm: inside τ = 10 cm
+    cam, world, _ = _scene(12, n=200, outlier_frac=1.0)  # no help from the map
+    errs = {}
+    for refine in (0.0, 0.03):
+        cfg = RansacConfig(refine_threshold_m=refine, min_inlier_ratio=0.0, min_inliers=0)
+        r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), None, extra_cam, extra_world)
+        errs[refine] = np.linalg.norm((invert_pose(T) @ r.world_from_cam)[:3, 3])
+    assert errs[0.0] > 0.01 and errs[0.03] < 0.003

@@ -28,13 +28,13 @@ def _system(refine_global: bool, frames: int = 8) -> AceSlam:
     system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
     rng = np.random.default_rng(0)
     # tracking is not under test: every new frame localizes at the last pose
-    system.relocalize = lambda feats, prior=None: RelocResult(True, prior.copy(), 0.9, 58, 64)
+    system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.copy(), 0.9, 58, 64)
     for i in range(frames):
         system.insert(_frame(i, rng))
     # every relocalization "succeeds" with a pose 1 m away: any pose the cycle may move, moves
     moved = np.eye(4)
     moved[0, 3] = 1.0
-    system.relocalize = lambda feats, prior=None, generator=None: RelocResult(True, prior @ moved, 0.5, 32, 64)
+    system.relocalize = lambda feats, prior=None, generator=None, **kw: RelocResult(True, prior @ moved, 0.5, 32, 64)
     return system
 
 
@@ -46,10 +46,11 @@ def test_cycle_moves_global_keyframe_poses_only_when_configured(refine_global):
     system.cycle()
     changed = [not np.array_equal(b, kf.world_from_cam) for b, kf in zip(before, system.keyframes)]
     assert changed[-2:] == [True, True]  # the newest W_L are always refined
-    old = changed[:-2]
-    assert sum(old) == (2 if refine_global else 0)  # W_G sampled older keyframes
     # λ is refreshed for every window frame either way (it drives window and feature sampling)
-    assert sum(kf.inlier_ratio == 0.5 for kf in system.keyframes[:-2]) == 2
+    sampled = [kf.inlier_ratio == 0.5 for kf in system.keyframes[:-2]]
+    assert sum(sampled) == 2  # W_G sampled older keyframes
+    assert not changed[0]  # the first keyframe defines the world: never moved
+    assert changed[1:-2] == (sampled[1:] if refine_global else [False] * 5)
 
 
 def test_a_prepared_window_is_applied_without_relocalizing_again():
@@ -57,7 +58,7 @@ def test_a_prepared_window_is_applied_without_relocalizing_again():
     assert system.prepare_window()
     assert not system.prepare_window()  # one waits already
     calls = []
-    system.relocalize = lambda feats, prior=None, generator=None: calls.append(1)
+    system.relocalize = lambda feats, prior=None, generator=None, **kw: calls.append(1)
     before = [kf.world_from_cam.copy() for kf in system.keyframes]
     system.cycle()
     assert calls == []

@@ -1,0 +1,46 @@
+"""Descriptor matching for tracking and the extractor's tracking keypoints."""
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from aceslam.config import FeatureConfig
+from aceslam.matching import mutual_matches
+
+
+def test_mutual_matches_recover_a_permutation_and_drop_dissimilar_pairs():
+    g = torch.Generator().manual_seed(0)
+    a = F.normalize(torch.randn(200, 64, generator=g), dim=1)
+    perm = torch.randperm(200, generator=g)
+    b = F.normalize(a[perm] + 0.05 * torch.randn(200, 64, generator=g), dim=1)
+    b[:20] = F.normalize(torch.randn(20, 64, generator=g), dim=1)  # these have no partner
+    ia, ib = mutual_matches(a, b, min_similarity=0.8)
+    assert len(ia) == 180
+    assert torch.equal(perm[ib], ia)  # every kept pair is right
+    empty = mutual_matches(a, b[:0], 0.8)
+    assert len(empty[0]) == 0
+
+
+def test_dense_extractor_adds_subcell_tracking_keypoints_with_depth():
+    from aceslam.features import build_extractor
+    from aceslam.synthetic import SyntheticSequence, preset
+
+    seq = SyntheticSequence(preset("demo", num_frames=2))  # 640x480: the tiny scene is too coarse
+    on = build_extractor(FeatureConfig(track_keypoints=128), torch.device("cpu"))
+    f = on.extract(seq.frame(0), seq.intrinsics)
+    assert f.track_descriptors_KD is not None and 32 <= len(f.track_descriptors_KD) <= 128
+    assert f.track_points_K3.shape == (len(f.track_descriptors_KD), 3)
+    assert torch.isfinite(f.track_points_K3).all() and (f.track_points_K3[:, 2] > 0).all()
+    assert torch.allclose(f.track_descriptors_KD.norm(dim=1), torch.ones(1), atol=1e-4)
+    # the map's dense features are the same with or without tracking keypoints
+    off = build_extractor(FeatureConfig(track_keypoints=0), torch.device("cpu")).extract(seq.frame(0), seq.intrinsics)
+    assert off.track_descriptors_KD is None
+    assert torch.allclose(off.descriptors_ND, f.descriptors_ND, atol=1e-5)
+    # consecutive frames match, and matched keypoints are the same world points
+    g = seq.ground_truth.world_from_cam_F44
+    f1 = on.extract(seq.frame(1), seq.intrinsics)
+    ia, ib = mutual_matches(f1.track_descriptors_KD, f.track_descriptors_KD, 0.7)
+    w1 = f1.track_points_K3[ia].numpy() @ g[1][:3, :3].T + g[1][:3, 3]
+    w0 = f.track_points_K3[ib].numpy() @ g[0][:3, :3].T + g[0][:3, 3]
+    err = np.linalg.norm(w1 - w0, axis=1)
+    assert len(ia) > 20 and np.median(err) < 0.03
