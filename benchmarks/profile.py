@@ -45,6 +45,7 @@ STAGES = [
     ("bootstrap", "tracking", "first-frame map fit"),
     ("window_select", "mapping", "window sampling (bookkeeping)"),
     ("window_relocalize", "mapping", "relocalize window frames"),
+    ("window_anchor_ratio", "mapping", "λ of anchor frames at their fixed poses"),
     ("feature_sampling", "mapping", "sample training features"),
     ("map_step", "mapping", "one minibatch step (fwd + bwd + Adam)"),
     ("cycle", "mapping", "whole cycle (incl. the three above and insertions)"),

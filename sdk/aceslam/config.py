@@ -112,6 +112,9 @@ class MappingConfig:
     # 8.2 / 9.8 cm (seeds 0 / 1), synthetic 300 frames 12.0 → 11.1 and 8.0 → 7.6 cm, and with 4
     # cycles per frame 7.8 → 5.7 cm: a forgetting map no longer drags old poses with it.
     refine_global_poses: bool = False
+    # anchors (refine_global_poses False) only refresh λ, at their fixed pose, on this many features
+    # (real-time profile: 3.5 ms to relocalize a window frame, 2.5 ms for λ on 1024 features)
+    anchor_ratio_points: int = 256
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
     # offline mode: extra cycles after the last frame, per keyframe (a global refinement pass)
     offline_final_cycles_per_keyframe: float = 0.0

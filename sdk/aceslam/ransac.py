@@ -76,8 +76,9 @@ def ransac_pose(
     thr2 = config.inlier_threshold_m**2
     if prior_world_from_cam is not None and config.prior_accept_ratio > 0:
         prior = torch.as_tensor(prior_world_from_cam, dtype=points_cam_N3.dtype, device=dev)
-        result = _refined(prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config, n)
-        if result.inlier_ratio >= config.prior_accept_ratio:
+        result, ratio_all = _refined(prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config, n)
+        # with matches, all correspondences judge the prior (λ of a young map is low everywhere)
+        if (ratio_all if n_extra else result.inlier_ratio) >= config.prior_accept_ratio:
             return result
     h = config.hypotheses
     idx = torch.randint(0, int(points_cam_N3.shape[0]), (h, 3), generator=generator, device=_gen_device(generator)).to(dev)
@@ -88,7 +89,7 @@ def ransac_pose(
     pred = torch.einsum("hij,nj->hni", T[:, :3, :3], points_cam_N3) + T[:, None, :3, 3]
     inl = ((pred - points_world_N3[None]).square().sum(-1) < thr2)
     best = int(torch.argmax(inl.sum(1)))
-    return _refined(T[best], inl[best], points_cam_N3, points_world_N3, config, n)
+    return _refined(T[best], inl[best], points_cam_N3, points_world_N3, config, n)[0]
 
 
 def _inliers(pose_44: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, thr2: float) -> torch.Tensor:
@@ -97,9 +98,10 @@ def _inliers(pose_44: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor
 
 def _refined(
     pose: torch.Tensor, mask: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, config: RansacConfig, n_map: int
-) -> RelocResult:
-    """Kabsch on the inliers, ``refine_iterations`` times; the typed result with its success flag.
-    The first ``n_map`` points are the map's: λ and the inlier count are theirs."""
+) -> tuple[RelocResult, float]:
+    """Kabsch on the inliers, ``refine_iterations`` times: the typed result with its success flag,
+    and the inlier ratio over all correspondences. The first ``n_map`` points are the map's: λ
+    and the inlier count are theirs."""
     thr2 = config.inlier_threshold_m**2
     # with extra (precise) correspondences the refinement takes tighter inliers than τ, so
     # near-misses (moving content) bias the pose less; the map's alone are too coarse for that
@@ -125,4 +127,4 @@ def _refined(
         and count_all / total >= config.min_inlier_ratio
         and bool(np.isfinite(pose_np).all())
     )
-    return RelocResult(ok, pose_np, ratio, count, n_map)
+    return RelocResult(ok, pose_np, ratio, count, n_map), count_all / total

@@ -106,6 +106,23 @@ class AceSlam:
         extra_cam, extra_world = self._reference_correspondences(frame)
         return ransac_pose(pts, world, cfg, generator, prior_world_from_cam, extra_cam, extra_world)
 
+    def inlier_ratio_at(self, feats: FrameFeatures, world_from_cam: np.ndarray, generator: torch.Generator | None = None) -> float:
+        """λ of a frame at a fixed pose: the share of (up to ``anchor_ratio_points``) features whose
+        map prediction lies within τ of their observed world point. For anchors, whose poses do
+        not move: no RANSAC, fewer points (λ to ±3%)."""
+        cfg = self.config.ransac
+        n = min(cfg.max_points, self.config.mapping.anchor_ratio_points)
+        desc, pts = feats.descriptors_ND, feats.points_cam_N3
+        if len(feats) > n:
+            keep = torch.randperm(len(feats), generator=generator or self.generator)[:n].to(self.device)
+            desc, pts = desc[keep], pts[keep]
+        if len(desc) == 0:
+            return 0.0
+        T = torch.as_tensor(world_from_cam, dtype=torch.float32, device=self.device)
+        with torch.no_grad():
+            err2 = (self.head(desc) - (pts @ T[:3, :3].T + T[:3, 3])).square().sum(-1)
+        return float((err2 < cfg.inlier_threshold_m**2).float().mean())
+
     def _reference_correspondences(self, frame: Keyframe | None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """``frame``'s matches to its reference keyframe as (camera points, world points at the
         reference's current pose), or (None, None)."""
@@ -183,12 +200,16 @@ class AceSlam:
         else:
             window, movable, results = prepared
         for kf, may_move, r in zip(window, movable, results):
-            if r is None:
-                with self.timer.stage("window_relocalize"):
-                    r = self.relocalize(kf.features, kf.world_from_cam, frame=kf if may_move else None)
-            if r.success and may_move:
-                kf.world_from_cam = r.world_from_cam
-            kf.inlier_ratio = r.inlier_ratio
+            if r is None and not may_move:
+                with self.timer.stage("window_anchor_ratio"):
+                    kf.inlier_ratio = self.inlier_ratio_at(kf.features, kf.world_from_cam)
+            else:
+                if r is None:
+                    with self.timer.stage("window_relocalize"):
+                        r = self.relocalize(kf.features, kf.world_from_cam, frame=kf)
+                if r.success and may_move:
+                    kf.world_from_cam = r.world_from_cam
+                kf.inlier_ratio = r.inlier_ratio
             self._poll()
         if self.latest is not None and all(self.latest is not w for w in window):
             window.append(self.latest)  # newer than the prepared window: tracked on insertion

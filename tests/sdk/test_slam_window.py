@@ -47,7 +47,7 @@ def test_cycle_moves_global_keyframe_poses_only_when_configured(refine_global):
     changed = [not np.array_equal(b, kf.world_from_cam) for b, kf in zip(before, system.keyframes)]
     assert changed[-2:] == [True, True]  # the newest W_L are always refined
     # λ is refreshed for every window frame either way (it drives window and feature sampling)
-    sampled = [kf.inlier_ratio == 0.5 for kf in system.keyframes[:-2]]
+    sampled = [kf.inlier_ratio != 0.9 for kf in system.keyframes[:-2]]  # λ at insertion: 0.9
     assert sum(sampled) == 2  # W_G sampled older keyframes
     assert not changed[0]  # the first keyframe defines the world: never moved
     assert changed[1:-2] == (sampled[1:] if refine_global else [False] * 5)
