@@ -37,7 +37,7 @@ class Keyframe:
     features: FrameFeatures
     world_from_cam: np.ndarray
     inlier_ratio: float
-    # the keyframe that was newest when this frame came in, and the descriptor matches to it
+    # the keyframe that was newest when this frame came in, and the tracking-keypoint matches to it
     # (indices here, indices there; computed once: descriptors never change)
     ref: "Keyframe | None" = None
     ref_matches: tuple[torch.Tensor, torch.Tensor] | None = None
