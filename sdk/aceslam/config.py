@@ -123,6 +123,11 @@ class MappingConfig:
     # young or coarse map no longer drags poses (1.0 = off). Offline keyframe ATE, 300 frames:
     # synthetic 4.0 → 2.6 cm, fr1/rpy 6.4 → 4.5; real time synthetic 22 → 5.3, fr1/rpy 27 → 8.4
     match_min_similarity: float = 0.7
+    # the reference keyframe: 1 = the newest, 3 = the third newest (~0.3 s back). A longer
+    # baseline pushes content that moves with the camera past the inlier threshold. Offline
+    # keyframe ATE, 300 frames, 1 → 2 → 3: walking person (SLAM seeds 0 / 1) ~7 / 9 → 6.6 / 2.6
+    # → 4.3 / 3.5 cm; fr1/rpy 4.8 → 4.1 → 3.9; static synthetic 2.7 → 1.9 (2). Bonn stays ~33
+    match_keyframes_back: int = 3
     # samples of anchor keyframes (older sampled ones whose poses stay) that the map contradicts
     # by more than this are not trained on (0 = off). Measured (walking person, Bonn): 0.1 / 0.25
     # m change ATE by -3 .. +1 cm, within the seed spread: off

@@ -25,7 +25,12 @@ def cpu_fast(mode: str = "realtime") -> SlamConfig:
     # the steps and is half the size; keyframe ATE moved within run-to-run noise (synthetic 7.3 cm
     # mean of 4 runs vs 6.7 cm of 2; fr1/rpy 21.9 vs 25.2 cm). Offline, where steps are not
     # scarce, grid 16 is more accurate (fr1/rpy 5.3 vs 7.2 cm; 150 frames).
-    return SlamConfig(preset="cpu-fast").with_overrides(head={"grid": 8}, ransac={"prior_accept_ratio": 0.3})
+    # Tracking matches to the 2nd newest keyframe, not the 3rd: the real-time map is coarser, so
+    # tracking leans on matches, which need overlap (300 frames, keyframe ATE, 1 / 2 / 3 back:
+    # fr1/rpy SLAM seed 1 10.4 / 8.7 / 12.2 cm, synthetic scene seed 0 4.9 / 3.8 / 3.8 cm).
+    return SlamConfig(preset="cpu-fast").with_overrides(
+        head={"grid": 8}, ransac={"prior_accept_ratio": 0.3}, mapping={"match_keyframes_back": 2}
+    )
 
 
 def gpu(mode: str = "realtime") -> SlamConfig:

@@ -143,7 +143,7 @@ class AceSlam:
         """Take a new frame: relocalize it, decide whether it becomes a keyframe."""
         if not self.initialized:
             return self._bootstrap(feats)
-        ref = self.keyframes[-1]
+        ref = self.keyframes[-min(len(self.keyframes), self.config.mapping.match_keyframes_back)]
         candidate = Keyframe(feats, np.eye(4), 0.0, ref=ref)
         with self.timer.stage("relocalize"):
             prior = self.latest.world_from_cam if self.latest is not None else None
