@@ -36,6 +36,8 @@ class FeatureConfig:
             raise ConfigError(f"unknown feature extractor {self.kind!r}; choose from {FEATURE_KINDS}")
         if not 0.1 <= self.scale <= 1.0:
             raise ConfigError(f"feature scale must be in [0.1, 1], got {self.scale}")
+        if self.track_keypoints < 0:
+            raise ConfigError(f"track_keypoints must be >= 0 (0 = none), got {self.track_keypoints}")
 
 
 @dataclass(frozen=True)
@@ -76,12 +78,10 @@ class RansacConfig:
     # with tracking matches: inlier threshold of the refinement after the best hypothesis (0 = τ).
     # Moving content within τ of the right pose otherwise biases every step: synthetic walking
     # person, offline keyframe ATE 24.5 → 6.9 cm (fr1/rpy 4.5 → 5.0, static synthetic 3.7 → 2.5)
-    refine_threshold_m: float = 0.05
-    # weight of a match inlier against a map inlier in the refinement (5: no better, measured)
-    extra_weight: float = 1.0
+    refine_threshold_m: float = 0.05  # (match inliers weighted 5x or 100x the map's: worse)
 
     def __post_init__(self) -> None:
-        if self.hypotheses < 1 or self.inlier_threshold_m <= 0 or self.max_points < 3:
+        if self.hypotheses < 1 or self.inlier_threshold_m <= 0 or self.max_points < 3 or self.refine_threshold_m < 0:
             raise ConfigError(f"invalid RANSAC config: {self}")
 
 
@@ -128,10 +128,6 @@ class MappingConfig:
     # keyframe ATE, 300 frames, 1 → 2 → 3: walking person (SLAM seeds 0 / 1) ~7 / 9 → 6.6 / 2.6
     # → 4.3 / 3.5 cm; fr1/rpy 4.8 → 4.1 → 3.9; static synthetic 2.7 → 1.9 (2). Bonn stays ~33
     match_keyframes_back: int = 3
-    # samples of anchor keyframes (older sampled ones whose poses stay) that the map contradicts
-    # by more than this are not trained on (0 = off). Measured (walking person, Bonn): 0.1 / 0.25
-    # m change ATE by -3 .. +1 cm, within the seed spread: off
-    anchor_gate_m: float = 0.0
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
 
@@ -140,6 +136,10 @@ class MappingConfig:
             raise ConfigError(f"unknown loss {self.loss!r}")
         if self.batch_size < 1 or self.steps_per_cycle < 1 or self.learning_rate <= 0:
             raise ConfigError(f"invalid mapping config: {self}")
+        if self.match_keyframes_back < 1 or self.anchor_ratio_points < 1:
+            raise ConfigError("match_keyframes_back and anchor_ratio_points must be >= 1")
+        if not -1.0 <= self.match_min_similarity <= 1.0:
+            raise ConfigError(f"match_min_similarity is a cosine in [-1, 1] (1 = off), got {self.match_min_similarity}")
 
 
 @dataclass(frozen=True)

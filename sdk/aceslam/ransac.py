@@ -107,12 +107,10 @@ def _refined(
     # near-misses (moving content) bias the pose less; the map's alone are too coarse for that
     tight = config.refine_threshold_m > 0 and int(cam_N3.shape[0]) > n_map
     refine2 = config.refine_threshold_m**2 if tight else thr2
-    weights = torch.full((int(cam_N3.shape[0]),), config.extra_weight, dtype=cam_N3.dtype, device=cam_N3.device)
-    weights[:n_map] = 1.0
     for _ in range(config.refine_iterations):
         if int(mask.sum()) < 3:
             break
-        pose = kabsch_batched(cam_N3[mask][None], world_N3[mask][None], weights[mask][None])[0]
+        pose = kabsch_batched(cam_N3[mask][None], world_N3[mask][None])[0]
         mask = _inliers(pose, cam_N3, world_N3, refine2)
     if refine2 != thr2:
         mask = _inliers(pose, cam_N3, world_N3, thr2)  # λ is always counted at τ

@@ -213,8 +213,7 @@ class AceSlam:
             self._poll()
         if self.latest is not None and all(self.latest is not w for w in window):
             window.append(self.latest)  # newer than the prepared window: tracked on insertion
-            movable.append(True)
-        self._map_steps(window, mcfg.steps_per_cycle, poll=True, anchors=[not m for m in movable])
+        self._map_steps(window, mcfg.steps_per_cycle, poll=True)
 
     def prepare_window(self) -> bool:
         """Select and relocalize the next cycle's window now (for a thread with idle time, such
@@ -247,47 +246,30 @@ class AceSlam:
             movable.append(True)
         return window, movable
 
-    def _map_steps(self, frames: list[Keyframe], steps: int, poll: bool, anchors: list[bool] | None = None) -> None:
+    def _map_steps(self, frames: list[Keyframe], steps: int, poll: bool) -> None:
         mcfg = self.config.mapping
         with self.timer.stage("feature_sampling"):
-            desc, target = self._sample(frames, mcfg.batch_size * steps, anchors)
+            desc, target = self._sample(frames, mcfg.batch_size * steps)
         for s in range(steps):
-            sl = slice(s * mcfg.batch_size, (s + 1) * mcfg.batch_size)
-            if sl.start >= len(desc):
-                break
             with self.timer.stage("map_step"):
+                sl = slice(s * mcfg.batch_size, (s + 1) * mcfg.batch_size)
                 self._step(desc[sl], target[sl])
             if poll:
                 self._poll()
 
-    def _sample(
-        self, frames: list[Keyframe], total: int, anchors: list[bool] | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Draw ``total`` (descriptor, world target) pairs from ``frames`` with their poses fixed.
-
-        ``anchors`` (per frame): samples of an anchor frame that the map already contradicts by
-        more than ``anchor_gate_m`` are dropped, so content that has moved since (people) stops
-        pulling the map back; the newest frames still teach new content, gated or not.
-        """
-        mcfg = self.config.mapping
+    def _sample(self, frames: list[Keyframe], total: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Draw ``total`` (descriptor, world target) pairs from ``frames`` with their poses fixed."""
         sizes = np.array([len(f.features) for f in frames])
         ratios = np.array([f.inlier_ratio for f in frames])
-        counts = feature_counts(sizes, ratios, total, mcfg.beta, self.rng)
-        anchors = anchors or [False] * len(frames)
+        counts = feature_counts(sizes, ratios, total, self.config.mapping.beta, self.rng)
         descs, targets = [], []
-        for f, c, anchor in zip(frames, counts, anchors):
+        for f, c in zip(frames, counts):
             if c == 0:
                 continue
             i = torch.randint(0, len(f.features), (int(c),), generator=self.generator).to(self.device)
             T = torch.as_tensor(f.world_from_cam, dtype=torch.float32, device=self.device)
-            d = f.features.descriptors_ND[i]
-            t = f.features.points_cam_N3[i] @ T[:3, :3].T + T[:3, 3]
-            if anchor and mcfg.anchor_gate_m > 0:
-                with torch.no_grad():
-                    keep = (self.head(d) - t).square().sum(-1) < mcfg.anchor_gate_m**2
-                d, t = d[keep], t[keep]
-            descs.append(d)
-            targets.append(t)
+            descs.append(f.features.descriptors_ND[i])
+            targets.append(f.features.points_cam_N3[i] @ T[:3, :3].T + T[:3, 3])
         desc, target = torch.cat(descs), torch.cat(targets)
         perm = torch.randperm(len(desc), generator=self.generator).to(self.device)
         return desc[perm], target[perm]

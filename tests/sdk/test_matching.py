@@ -44,3 +44,21 @@ def test_dense_extractor_adds_subcell_tracking_keypoints_with_depth():
     w0 = f.track_points_K3[ib].numpy() @ g[0][:3, :3].T + g[0][:3, 3]
     err = np.linalg.norm(w1 - w0, axis=1)
     assert len(ia) > 20 and np.median(err) < 0.03
+
+
+def test_tracking_settings_out_of_range_are_config_errors():
+    import pytest
+
+    from aceslam.config import MappingConfig, RansacConfig
+    from aceslam.errors import ConfigError
+
+    for make in (
+        lambda: FeatureConfig(track_keypoints=-1),
+        lambda: MappingConfig(match_keyframes_back=0),
+        lambda: MappingConfig(match_min_similarity=1.5),
+        lambda: MappingConfig(anchor_ratio_points=0),
+        lambda: RansacConfig(refine_threshold_m=-0.01),
+    ):
+        with pytest.raises(ConfigError):
+            make()
+    assert MappingConfig(match_min_similarity=1.0).match_min_similarity == 1.0  # 1.0 = matching off
