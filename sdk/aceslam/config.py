@@ -85,6 +85,15 @@ class RansacConfig:
             raise ConfigError(f"invalid RANSAC config: {self}")
 
 
+# Relocalizing a query against a finished map (no prior pose, no matches): more refinement
+# iterations converge further from the best 3-point hypothesis. Recall at 5 cm / 5° on the
+# non-keyframes of the map's own sequence, 2 → 5 iterations: demo map 82 → 92% (median 3.0 →
+# 2.3 cm), whole fr1/rpy map 49 → 55%; 10 or 20 iterations, IRLS weights, or refining the top 8
+# hypotheses: no better. Tracking keeps 2: there the prior is the better start (keyframe ATE of
+# the final relocalization with 5: synthetic 1.9 / 2.9 → 2.5 / 3.4 cm).
+QUERY_REFINE_ITERATIONS = 5
+
+
 @dataclass(frozen=True)
 class MappingConfig:
     """Keyframes, optimisation window, feature sampling and map optimisation (paper §3.3)."""
@@ -128,6 +137,11 @@ class MappingConfig:
     # keyframe ATE, 300 frames, 1 → 2 → 3: walking person (SLAM seeds 0 / 1) ~7 / 9 → 6.6 / 2.6
     # → 4.3 / 3.5 cm; fr1/rpy 4.8 → 4.1 → 3.9; static synthetic 2.7 → 1.9 (2). Bonn stays ~33
     match_keyframes_back: int = 3
+    # moving content: a match to the reference is kept only when the same keypoint, matched to the
+    # keyframe twice as far back, lands within this distance of the same world point (a person who
+    # walks moves between the two); 0 = off. Skipped when fewer than ``match_consistency_min`` agree
+    match_consistency_m: float = 0.1
+    match_consistency_min: int = 30
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
 
@@ -138,6 +152,8 @@ class MappingConfig:
             raise ConfigError(f"invalid mapping config: {self}")
         if self.match_keyframes_back < 1 or self.anchor_ratio_points < 1:
             raise ConfigError("match_keyframes_back and anchor_ratio_points must be >= 1")
+        if self.match_consistency_m < 0 or self.match_consistency_min < 0:
+            raise ConfigError("match_consistency_m and match_consistency_min must be >= 0 (0 m = off)")
         if not -1.0 <= self.match_min_similarity <= 1.0:
             raise ConfigError(f"match_min_similarity is a cosine in [-1, 1] (1 = off), got {self.match_min_similarity}")
 

@@ -15,7 +15,7 @@ import torch
 
 from .artifact import MapArtifact, build_artifact, check_extractor, load_map_file, save_map
 from .camera import Intrinsics, RGBDFrame
-from .config import FeatureConfig, RansacConfig
+from .config import QUERY_REFINE_ITERATIONS, FeatureConfig, RansacConfig
 from .device import resolve_device
 from .features import FeatureExtractor, FrameFeatures, build_extractor
 from .keys import default_user_key, load_private_key, load_trusted_keys
@@ -71,7 +71,7 @@ class SceneMap:
         kind = _EXTRACTOR_KIND.get(artifact.extractor.id)
         scale = float(artifact.training_stats.get("feature_scale", 0.5))
         self.feature_config = feature_config or FeatureConfig(kind=kind or "xfeat", scale=scale)
-        self.ransac = ransac or RansacConfig()
+        self.ransac = ransac or RansacConfig(refine_iterations=QUERY_REFINE_ITERATIONS)
         self.generator = torch.Generator().manual_seed(seed)
         self._extractor: FeatureExtractor | None = None
 

@@ -41,6 +41,9 @@ class Keyframe:
     # (indices here, indices there; computed once: descriptors never change)
     ref: "Keyframe | None" = None
     ref_matches: tuple[torch.Tensor, torch.Tensor] | None = None
+    # an older keyframe that checks the matches to ``ref`` (moving content disagrees), and the matches to it
+    check: "Keyframe | None" = None
+    check_matches: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 @dataclass(frozen=True)
@@ -125,26 +128,46 @@ class AceSlam:
 
     def _reference_correspondences(self, frame: Keyframe | None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """``frame``'s matches to its reference keyframe as (camera points, world points at the
-        reference's current pose), or (None, None)."""
-        if frame is None or frame.ref is None or self.config.mapping.match_min_similarity >= 1.0:
+        reference's current pose), or (None, None). With a check keyframe, a match is dropped when
+        the same keypoint, matched there too, lands on another world point (when enough remain)."""
+        mcfg = self.config.mapping
+        if frame is None or frame.ref is None or mcfg.match_min_similarity >= 1.0:
             return None, None
-        a, b = frame.features, frame.ref.features
-        if a.track_descriptors_KD is None or b.track_descriptors_KD is None:
+        a = frame.features
+        if a.track_descriptors_KD is None or frame.ref.features.track_descriptors_KD is None:
             return None, None  # only sub-cell keypoints: matched 8x8 cells bias motion toward zero
         if frame.ref_matches is None:
-            frame.ref_matches = mutual_matches(
-                a.track_descriptors_KD, b.track_descriptors_KD, self.config.mapping.match_min_similarity
-            )
-        ia, ib = frame.ref_matches
-        T = torch.as_tensor(frame.ref.world_from_cam, dtype=torch.float32, device=self.device)
-        return a.track_points_K3[ia], b.track_points_K3[ib] @ T[:3, :3].T + T[:3, 3]
+            frame.ref_matches = self._matches(a, frame.ref.features)
+        ia, world = self._matched_world(frame.ref, *frame.ref_matches)
+        if frame.check is not None and mcfg.match_consistency_m > 0 and frame.check.features.track_descriptors_KD is not None:
+            if frame.check_matches is None:
+                frame.check_matches = self._matches(a, frame.check.features)
+            ja, world_check = self._matched_world(frame.check, *frame.check_matches)
+            # frame keypoint -> its world point through the check keyframe (NaN: not matched there)
+            through_check = torch.full((len(a.track_descriptors_KD), 3), float("nan"), device=world.device)
+            through_check[ja] = world_check
+            # dropped only when contradicted: unmatched there (NaN distance) is no evidence
+            keep = ~((world - through_check[ia]).square().sum(-1) >= mcfg.match_consistency_m**2)
+            if int(keep.sum()) >= mcfg.match_consistency_min:
+                ia, world = ia[keep], world[keep]
+        return a.track_points_K3[ia], world
+
+    def _matches(self, a: FrameFeatures, b: FrameFeatures) -> tuple[torch.Tensor, torch.Tensor]:
+        return mutual_matches(a.track_descriptors_KD, b.track_descriptors_KD, self.config.mapping.match_min_similarity)
+
+    def _matched_world(self, kf: Keyframe, ia: torch.Tensor, ib: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Matched indices in the frame and the matched keypoints of ``kf`` in world coordinates (its current pose)."""
+        T = torch.as_tensor(kf.world_from_cam, dtype=torch.float32, device=self.device)
+        return ia, kf.features.track_points_K3[ib] @ T[:3, :3].T + T[:3, 3]
 
     def insert(self, feats: FrameFeatures) -> FrameResult:
         """Take a new frame: relocalize it, decide whether it becomes a keyframe."""
         if not self.initialized:
             return self._bootstrap(feats)
-        ref = self.keyframes[-min(len(self.keyframes), self.config.mapping.match_keyframes_back)]
-        candidate = Keyframe(feats, np.eye(4), 0.0, ref=ref)
+        back = self.config.mapping.match_keyframes_back
+        ref = self.keyframes[-min(len(self.keyframes), back)]
+        check = self.keyframes[-2 * back] if len(self.keyframes) >= 2 * back else None
+        candidate = Keyframe(feats, np.eye(4), 0.0, ref=ref, check=check)
         with self.timer.stage("relocalize"):
             prior = self.latest.world_from_cam if self.latest is not None else None
             r = self.relocalize(feats, prior, frame=candidate)

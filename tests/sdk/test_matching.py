@@ -62,3 +62,41 @@ def test_tracking_settings_out_of_range_are_config_errors():
         with pytest.raises(ConfigError):
             make()
     assert MappingConfig(match_min_similarity=1.0).match_min_similarity == 1.0  # 1.0 = matching off
+
+
+def _tracked(points_K3: torch.Tensor, desc_KD: torch.Tensor, i: int):
+    from aceslam.features import FrameFeatures
+
+    return FrameFeatures(
+        index=i, timestamp=0.2 * i, descriptors_ND=torch.zeros(1, 8), points_cam_N3=torch.zeros(1, 3),
+        pixels_N2=np.zeros((1, 2), np.float32), colors_N3=np.zeros((1, 3), np.uint8),
+        track_descriptors_KD=desc_KD, track_points_K3=points_K3,
+    )
+
+
+def test_consistency_check_drops_matches_that_an_older_keyframe_contradicts():
+    from aceslam.config import SlamConfig
+    from aceslam.slam import AceSlam, Keyframe
+
+    g = torch.Generator().manual_seed(1)
+    desc = F.normalize(torch.randn(100, 16, generator=g), dim=1)
+    world = torch.rand(100, 3, generator=g) * 2 + torch.tensor([0.0, 0.0, 2.0])  # all poses identity
+    moved = world.clone()
+    moved[:40, 0] += 0.3  # 40 keypoints on a person who walked 30 cm between the two keyframes
+    # the check keyframe sees the person and 40 of the 60 static keypoints (no evidence on 20)
+    check = Keyframe(_tracked(moved[:80], desc[:80], 0), np.eye(4), 0.5)
+    ref = Keyframe(_tracked(world, desc, 1), np.eye(4), 0.5)
+    frame = Keyframe(_tracked(world, desc, 2), np.eye(4), 0.5, ref=ref, check=check)
+
+    def correspondences(consistency_m: float, minimum: int = 30) -> torch.Tensor:
+        cfg = SlamConfig().with_overrides(mapping={"match_consistency_m": consistency_m, "match_consistency_min": minimum})
+        system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
+        frame.ref_matches = frame.check_matches = None
+        cam, world_k3 = system._reference_correspondences(frame)
+        assert torch.allclose(cam, world_k3)  # identity poses: every kept match is exact
+        return cam
+
+    assert len(correspondences(0.0)) == 100  # off: every match
+    kept = correspondences(0.05)
+    assert len(kept) == 60 and torch.equal(kept, world[40:])  # the contradicted 40 are dropped
+    assert len(correspondences(0.05, minimum=61)) == 100  # too few agree: the check is skipped
