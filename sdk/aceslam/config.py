@@ -137,10 +137,15 @@ class MappingConfig:
     # keyframe ATE, 300 frames, 1 → 2 → 3: walking person (SLAM seeds 0 / 1) ~7 / 9 → 6.6 / 2.6
     # → 4.3 / 3.5 cm; fr1/rpy 4.8 → 4.1 → 3.9; static synthetic 2.7 → 1.9 (2). Bonn stays ~33
     match_keyframes_back: int = 3
-    # moving content: a match to the reference is kept only when the same keypoint, matched to the
-    # keyframe twice as far back, lands within this distance of the same world point (a person who
-    # walks moves between the two); 0 = off. Skipped when fewer than ``match_consistency_min`` agree
-    match_consistency_m: float = 0.1
+    # moving content: a match to the reference is dropped when the same keypoint, matched to the
+    # keyframe twice as far back too, lands farther than this from the same world point (a person
+    # who walked in between); 0 = off; skipped when fewer than ``match_consistency_min`` remain.
+    # Off by default: not shown to pay. Offline keyframe ATE, 300 frames, 0 → 0.1: Bonn crowd
+    # 29.9 / 27.5 → 19.0 / 20.8 cm with 1 torch thread, but 20.0 / 32.2 → 34.0 / 31.3 in the
+    # 2-thread benchmark (SLAM seeds 0 / 1: Bonn is chaotic); fr1/rpy 3.9 / 4.2 / 3.9 → 4.3 / 3.7 /
+    # 3.6; and it costs 4-6 ms per relocalization (10 → 15.7 ms in real time). Keeping only
+    # confirmed matches: Bonn 15.7 / 18.3, fr1/rpy 3.7 / 5.8 / 5.3 (little overlap that far back)
+    match_consistency_m: float = 0.0
     match_consistency_min: int = 30
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
