@@ -70,7 +70,7 @@ def run_local(seq: InMemory, seed: int) -> dict:
         "ate_online_m": ate_rmse(seq.ground_truth, run.online_trajectory).rmse_m,
         "frames_processed": run.frames_processed,
         "keyframes": len(run.system.keyframes),
-        "map_steps": run.system.map_steps_done,
+        "map_steps": run.extra["map_steps"],
         "wall_s": run.wall_s,
     }
 

@@ -68,6 +68,9 @@ def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
     map_bytes = write_map_file(run, tmp / f"map-{mode}-{head}.acemap", None)
     return {
         "ate_m": _ate(gt, run.keyframe_trajectory),
+        # right after the last frame, before finalizing the map (the paper's protocol)
+        "ate_before_finalize_m": _ate(gt, run.keyframe_trajectory_before_finalize) if run.final_before_finalize else None,
+        "finalize_s": run.finalize_s,
         "online_ate_m": _ate(gt, run.online_trajectory),
         "rt_factor": run.rt_factor,
         "frames_pct": 100.0 * run.frames_processed / run.frames_total,
@@ -146,7 +149,7 @@ def main() -> None:
                     print(f"# {name} open3d: {json.dumps(p)}", file=sys.stderr, flush=True)
                     rows.append({"sequence": name, "method": "open3d f2f hybrid", "mode": "every frame", "ate_m": p["ate_m"], "ms_per_frame": p["ms_per_frame"]})
     hw = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, {'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'CPU only'}"
-    cols = ["sequence", "method", "mode", "ate_m", "ate_runs_m", "online_ate_m", "rt_factor", "frames_pct", "ms_features", "ms_reloc", "ms_map_step", "ms_per_frame", "map_kb"]
+    cols = ["sequence", "method", "mode", "ate_m", "ate_runs_m", "ate_before_finalize_m", "online_ate_m", "rt_factor", "frames_pct", "ms_features", "ms_reloc", "ms_map_step", "ms_per_frame", "map_kb"]
     print(f"\nhardware: {hw}\n")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))

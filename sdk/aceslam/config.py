@@ -125,8 +125,6 @@ class MappingConfig:
     # (real-time profile: 3.5 ms to relocalize a window frame, 2.5 ms for λ on 1024 features)
     anchor_ratio_points: int = 256
     offline_cycles_per_frame: int = 2  # offline mode: cycles run after each inserted frame
-    # offline mode: extra cycles after the last frame, per keyframe (a global refinement pass)
-    offline_final_cycles_per_keyframe: float = 0.0
     # tracking: matches of tracking keypoints (mutual nearest neighbours at least this similar)
     # between a frame and the keyframe before it join the map's correspondences in RANSAC, so a
     # young or coarse map no longer drags poses (1.0 = off). Offline keyframe ATE, 300 frames:
@@ -147,6 +145,13 @@ class MappingConfig:
     # confirmed matches: Bonn 15.7 / 18.3, fr1/rpy 3.7 / 5.8 / 5.3 (little overlap that far back)
     match_consistency_m: float = 0.0
     match_consistency_min: int = 30
+    # after the last frame: map steps over all keyframes at their poses, the learning rate decaying
+    # linearly to final_lr_ratio of its value (AceSlam.finalize; 0 = none). Windowed cycles favour
+    # new keyframes and the map forgets older ones; 4,000 steps (~18 s on this CPU) refit them all.
+    # Measured offline, SLAM seed 0 (keyframe ATE; recall at 5 cm / 5° of every non-keyframe):
+    # demo scene 300 frames 2.3 cm / 92% → 1.2 cm / 100%; whole fr1/rpy 5.9 cm / 55% → 3.6 cm / 83%
+    final_steps: int = 4000
+    final_lr_ratio: float = 0.1
     loss: str = "huber"  # "huber" (robust: measured better) or "l2" (the paper's squared residual)
     huber_delta_m: float = 0.1
 
@@ -157,6 +162,8 @@ class MappingConfig:
             raise ConfigError(f"invalid mapping config: {self}")
         if self.match_keyframes_back < 1 or self.anchor_ratio_points < 1:
             raise ConfigError("match_keyframes_back and anchor_ratio_points must be >= 1")
+        if self.final_steps < 0 or not 0.0 < self.final_lr_ratio <= 1.0:
+            raise ConfigError(f"final_steps must be >= 0 and final_lr_ratio in (0, 1], got {self.final_steps}, {self.final_lr_ratio}")
         if self.match_consistency_m < 0 or self.match_consistency_min < 0:
             raise ConfigError("match_consistency_m and match_consistency_min must be >= 0 (0 m = off)")
         if not -1.0 <= self.match_min_similarity <= 1.0:

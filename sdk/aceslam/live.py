@@ -229,13 +229,15 @@ class LiveSlam:
     # --- the end ------------------------------------------------------------------------------
 
     def finish(self) -> LiveSummary:
-        """Stop taking frames, let the thread end its cycle, relocalize every keyframe against the
-        final map. Raises :class:`LiveSlamError` when no frame was inserted or the thread failed."""
+        """Stop taking frames, let the thread end its cycle, finalize the map, relocalize every
+        keyframe against it. Raises :class:`LiveSlamError` when no frame was inserted or the thread failed."""
         self._stop()
         if self._error is not None:
             raise LiveSlamError(f"the mapping thread failed: {type(self._error).__name__}: {self._error}")
         if not self.system.initialized:
             raise LiveSlamError("no frame was inserted: there is no map to build")
+        with self.system.timer.stage("finalize"):
+            self.system.finalize()  # refit the map to every keyframe (mapping.final_steps)
         with torch.no_grad(), self.system.timer.stage("final_relocalize"):
             final = self.system.final_keyframe_results()
         return LiveSummary(

@@ -40,6 +40,7 @@ class RunSummary:
             ("sequence", d["sequence"]),
             ("mode / head / features", f"{d['config']['mode']} / {d['config']['head']['kind']} / {d['config']['features']['kind']}"),
             ("ATE RMSE, keyframes (m)", fmt(d["ate_rmse_m"], digits=4)),
+            ("ATE RMSE, keyframes before finalizing (m)", fmt(d["ate_before_finalize_m"], digits=4)),
             ("ATE RMSE, online (m)", fmt(d["online_ate_rmse_m"], digits=4)),
             ("frames processed", f"{d['frames_processed']} / {d['frames_total']} ({100 * d['frames_processed'] / max(1, d['frames_total']):.0f}%)"),
             ("keyframes", str(d["keyframes"])),
@@ -79,6 +80,10 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         "sequence": sequence.name,
         "ate_rmse_m": _ate_or_none(gt, kf_traj),
         "online_ate_rmse_m": _ate_or_none(gt, online_traj),
+        # the keyframes right after the last frame, before the map was finalized (the paper's
+        # protocol); null without ground truth or when finalization is off
+        "ate_before_finalize_m": _ate_or_none(gt, before) if (before := run.keyframe_trajectory_before_finalize) else None,
+        "finalize_s": run.finalize_s,
         "rt_factor": run.rt_factor,
         "fps_equivalent": run.fps_equivalent,
         "frames_total": run.frames_total,
@@ -89,7 +94,8 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         "sequence_s": run.sequence_s,
         "ms": {k: timer[k]["ms_per_call"] for k in REPORTED_STAGES if k in timer},
         "stages": timer,
-        "map_steps": run.system.map_steps_done,
+        "map_steps": run.extra["map_steps"],  # while frames came in
+        "final_steps": run.extra["final_steps"],  # finalizing the map after the last frame
         "samples_trained": run.system.samples_seen,
         "mean_final_inlier_ratio": float(np.mean([r.inlier_ratio for _, r in run.final])) if run.final else None,
         "preset": run.config.preset,

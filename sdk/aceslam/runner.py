@@ -53,6 +53,10 @@ class SlamRun:
     timer: StageTimer
     skipped_in_mailbox: int = 0
     extra: dict = field(default_factory=dict)
+    # keyframes relocalized right after the last frame, before the map was finalized (the paper's
+    # protocol; None when finalization is off), and the seconds finalization took (not in wall_s)
+    final_before_finalize: list[tuple[Keyframe, RelocResult]] | None = None
+    finalize_s: float = 0.0
 
     @property
     def frames_processed(self) -> int:
@@ -73,6 +77,10 @@ class SlamRun:
     @property
     def keyframe_trajectory(self) -> Trajectory:
         return keyframe_trajectory(self.final)
+
+    @property
+    def keyframe_trajectory_before_finalize(self) -> Trajectory | None:
+        return None if self.final_before_finalize is None else keyframe_trajectory(self.final_before_finalize)
 
 
 def keyframe_trajectory(final: list[tuple[Keyframe, RelocResult]]) -> Trajectory:
@@ -150,6 +158,15 @@ def run_slam(sequence: RGBDSequence, config: SlamConfig, progress: ProgressFn | 
             online, wall, replaced = _run_realtime(sequence, extractor, system, timer, progress)
         else:
             online, wall, replaced = _run_offline(sequence, extractor, system, timer, progress)
+        before, finalize_s = None, 0.0
+        stream_steps, stream_samples = system.map_steps_done, system.samples_seen
+        if config.mapping.final_steps > 0:
+            with timer.stage("final_relocalize"):
+                before = system.final_keyframe_results()
+            t0 = time.perf_counter()
+            with timer.stage("finalize"):
+                system.finalize()
+            finalize_s = time.perf_counter() - t0
         with timer.stage("final_relocalize"):
             final = system.final_keyframe_results()
     return SlamRun(
@@ -164,7 +181,10 @@ def run_slam(sequence: RGBDSequence, config: SlamConfig, progress: ProgressFn | 
         sequence_s=sequence.duration_s,
         timer=timer,
         skipped_in_mailbox=replaced,
-        extra={"map_steps": system.map_steps_done, "samples": system.samples_seen},
+        # while frames came in; finalize's steps on top
+        extra={"map_steps": stream_steps, "samples": stream_samples, "final_steps": system.map_steps_done - stream_steps},
+        final_before_finalize=before,
+        finalize_s=finalize_s,
     )
 
 
@@ -186,10 +206,6 @@ def _run_offline(sequence, extractor, system, timer, progress):
                 system.cycle()
         if progress:
             progress(i + 1, len(sequence))
-    final = int(np.ceil(system.config.mapping.offline_final_cycles_per_keyframe * len(system.keyframes)))
-    for _ in range(final):
-        with timer.stage("final_refine"):
-            system.cycle()
     return online, time.perf_counter() - t0, 0
 
 

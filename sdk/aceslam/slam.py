@@ -310,6 +310,28 @@ class AceSlam:
         self.map_steps_done += 1
         self.samples_seen += len(pred)
 
+    def finalize(self) -> int:
+        """Refit the map to every keyframe at its current (fixed) pose after the last frame:
+        ``final_steps`` map steps in cycles of ``steps_per_cycle`` over all keyframes, the learning
+        rate decaying linearly to ``final_lr_ratio`` of its value. The windowed cycles favour new
+        keyframes, so older ones are partly forgotten by the map that relocalizes them; this pass
+        trains all of them evenly. Returns the steps taken (the optimiser's rate is restored)."""
+        mcfg = self.config.mapping
+        if not self.initialized or mcfg.final_steps <= 0:
+            return 0
+        chunks = max(1, int(np.ceil(mcfg.final_steps / mcfg.steps_per_cycle)))
+        base = [g["lr"] for g in self.optimizer.param_groups]
+        try:
+            for c in range(chunks):
+                scale = 1.0 - (1.0 - mcfg.final_lr_ratio) * c / max(chunks - 1, 1)
+                for g, lr in zip(self.optimizer.param_groups, base):
+                    g["lr"] = lr * scale
+                self._map_steps(list(self.keyframes), mcfg.steps_per_cycle, poll=False)
+        finally:
+            for g, lr in zip(self.optimizer.param_groups, base):
+                g["lr"] = lr
+        return chunks * mcfg.steps_per_cycle
+
     def _poll(self) -> None:
         if self.poll is not None:
             self.poll()

@@ -81,3 +81,29 @@ def test_realtime_run_with_and_without_window_preparation(async_window):
     prepared = run.timer.summary().get("window_prepare", {}).get("calls", 0)
     # the extraction thread has idle time between frames on a 160x120 scene: it prepares windows
     assert (prepared > 0) == async_window
+
+
+def test_finalize_trains_every_keyframe_then_restores_the_learning_rate():
+    system = _system(refine_global=False)
+    system.config = system.config.with_overrides(mapping={"final_steps": 40, "steps_per_cycle": 16})
+    seen = []
+    system._sample = lambda frames, total: (seen.append(len(frames)), _real_sample(system, frames, total))[1]
+    before = system.map_steps_done
+    assert system.finalize() == 48  # whole cycles: 3 x 16
+    assert system.map_steps_done - before == 48
+    assert seen == [len(system.keyframes)] * 3  # every keyframe, every cycle
+    assert system.optimizer.param_groups[0]["lr"] == system.config.mapping.learning_rate
+    system.config = system.config.with_overrides(mapping={"final_steps": 0})
+    assert system.finalize() == 0
+
+
+def _real_sample(system, frames, total):
+    return AceSlam._sample(system, frames, total)
+
+
+@pytest.mark.parametrize("bad", [{"final_steps": -1}, {"final_lr_ratio": 0.0}, {"final_lr_ratio": 1.5}])
+def test_bad_finalize_settings_are_config_errors(bad):
+    from aceslam.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        SlamConfig().with_overrides(mapping=bad)
