@@ -152,12 +152,16 @@ def run_slam(sequence: RGBDSequence, config: SlamConfig, progress: ProgressFn | 
     timer = system.timer
     extractor.timer = timer
     # two cores: one for extraction, one for tracking/mapping; on CUDA the CPU work is light
-    threads = 1 if config.mode == "realtime" else max(1, torch.get_num_threads())
+    all_threads = max(1, torch.get_num_threads())
+    threads = 1 if config.mode == "realtime" else all_threads
     with _torch_threads(threads):
         if config.mode == "realtime":
             online, wall, replaced = _run_realtime(sequence, extractor, system, timer, progress)
         else:
             online, wall, replaced = _run_offline(sequence, extractor, system, timer, progress)
+    # after the stream nothing else runs: finalizing takes every thread (map step with 2 threads
+    # instead of 1 on this CPU, B = 256: grid 8 1.94 → 1.47 ms, grid 16 4.14 → 2.96 ms)
+    with _torch_threads(all_threads):
         before, finalize_s = None, 0.0
         stream_steps, stream_samples = system.map_steps_done, system.samples_seen
         if config.mapping.final_steps > 0:
