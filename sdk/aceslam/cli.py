@@ -25,9 +25,10 @@ EXIT_BAD_MAP = 3
 class _Progress:
     """A tqdm bar on stderr fed with (done, total) callbacks from any thread."""
 
-    def __init__(self, desc: str, total: int, enabled: bool) -> None:
+    def __init__(self, desc: str, total: int, enabled: bool, done_note: str | None = None) -> None:
         self.desc, self.total, self.enabled = desc, total, enabled
         self.bar = None  # created at the first frame, so set-up errors stay one-line messages
+        self.done_note = done_note  # printed once the last frame is in (the work that follows)
 
     def __call__(self, done: int, total: int) -> None:
         if self.bar is None:
@@ -35,6 +36,10 @@ class _Progress:
 
             self.bar = tqdm(total=total, desc=self.desc, unit="frame", file=sys.stderr, disable=not self.enabled, leave=False)
         self.bar.update(done - self.bar.n)
+        if done >= total and self.done_note and self.enabled:
+            self.bar.close()
+            print(self.done_note, file=sys.stderr)
+            self.done_note = None
 
     def close(self) -> None:
         if self.bar is not None:
@@ -97,7 +102,9 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
 
     config = _config_from_args(args)
     key, key_note = signing_key_for(args.key)
-    bar = _Progress(f"{config.mode} SLAM", len(sequence), not args.no_progress)
+    steps = config.mapping.final_steps
+    note = f"finalizing the map: {steps} map steps over all keyframes, then relocalizing them" if steps else None
+    bar = _Progress(f"{config.mode} SLAM", len(sequence), not args.no_progress, note)
     try:
         run = run_slam(sequence, config, progress=bar)
     finally:
