@@ -147,7 +147,7 @@ class MappingConfig:
     match_consistency_min: int = 30
     # after the last frame: map steps over all keyframes at their poses, the learning rate decaying
     # linearly to final_lr_ratio of its value (AceSlam.finalize; 0 = none). Windowed cycles favour
-    # new keyframes and the map forgets older ones; 4,000 steps (10-20 s on this CPU) refit them
+    # new keyframes and the map forgets older ones; 4,000 steps (7-20 s on this CPU) refit them
     # all. Offline, SLAM seed 0 (keyframe ATE; recall at 5 cm / 5° of every non-keyframe): demo
     # scene 300 frames 2.15 cm / 92% → 1.12 cm / 100%; whole fr1/rpy 6.1 cm / 55% → 3.6 cm / 81%.
     # 300 frames, 2 seeds: real time static 6.4 → 1.6 cm, fr1/rpy 7.4 → 6.3; offline fr1 3.9 → 3.2

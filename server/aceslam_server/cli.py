@@ -14,11 +14,22 @@ import sys
 from pathlib import Path
 
 
+class SettingsError(ValueError):
+    """A bad ``ACESLAM_*`` value, as one line."""
+
+
 def _settings(args: argparse.Namespace):
+    from pydantic import ValidationError
+
     from .settings import Settings
 
     overrides = {"data_dir": args.data_dir} if getattr(args, "data_dir", None) else {}
-    return Settings(**overrides)
+    try:
+        return Settings(**overrides)
+    except ValidationError as e:
+        first = e.errors()[0]
+        name = "ACESLAM_" + "_".join(str(x) for x in first["loc"]).upper()
+        raise SettingsError(f"invalid setting {name}: {first['msg']}") from None
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -117,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except SettingsError as e:
+        return _fail(str(e))
     except OSError as e:
         return _fail(str(e))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import subprocess
 import sys
@@ -84,3 +85,11 @@ def test_cli_keys_and_trust(tmp_path, signer):
     junk.write_bytes(tiny_map()[:100])
     bad = subprocess.run(exe + ["trust", "add", str(junk), "--data-dir", d], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.startswith("error:")
+
+
+@pytest.mark.parametrize("name, value", [("ACESLAM_RANSAC_REFINE_ITERATIONS", "0"), ("ACESLAM_RANSAC_THRESHOLD_M", "abc")])
+def test_cli_bad_setting_is_a_one_line_error(tmp_path, name, value):
+    env = {**os.environ, name: value}
+    out = subprocess.run([sys.executable, "-m", "aceslam_server.cli", "keys", "create", "--tenant", "a", "--scopes", "maps:read",
+                          "--data-dir", str(tmp_path)], capture_output=True, text=True, env=env)
+    assert out.returncode == 2 and out.stderr.startswith(f"error: invalid setting {name}") and "Traceback" not in out.stderr
