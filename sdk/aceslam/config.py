@@ -111,6 +111,14 @@ class MappingConfig:
     batch_size: int = 256  # B (small batches learn more per sample on CPU: measured)
     steps_per_cycle: int = 16  # N_B
     learning_rate: float = 1e-2
+    # tracking prior: the pose predicted at constant velocity from the last two usable frames
+    # joins the last pose as a hypothesis (and is tried first) when they are at most this far
+    # apart in time (0 = off); the prediction extrapolates at most this many of their intervals.
+    # 300 frames, keyframe ATE, off → on: real time fr1/rpy SLAM seeds 0-3 6.0 / 8.4 / 8.5 / 8.3 →
+    # 4.7 / 4.0 / 4.8 / 3.7 cm (online 10.1 → 5.9 mean); offline fr1/rpy 3.0 / 4.0 → 2.5 / 3.4,
+    # Bonn crowd 30.8 / 28.3 → 22.4 / 20.2; synthetic static and walking person: within noise
+    motion_model_max_gap_s: float = 0.5
+    motion_model_max_ratio: float = 3.0
     # after this many consecutive frames that fail to relocalize, the next one is taken anyway as
     # a keyframe at the last pose (low λ, so the window favours it): lost tracking recovers
     max_consecutive_failures: int = 3

@@ -72,6 +72,37 @@ def rotation_angle_deg(R_33: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def rotation_log(R_33: np.ndarray) -> np.ndarray:
+    """Axis-angle vector (radians) of a rotation matrix."""
+    angle = np.arccos(np.clip((np.trace(R_33) - 1.0) / 2.0, -1.0, 1.0))
+    w = np.array([R_33[2, 1] - R_33[1, 2], R_33[0, 2] - R_33[2, 0], R_33[1, 0] - R_33[0, 1]])
+    if angle < 1e-8:
+        return w / 2.0
+    if np.pi - angle < 1e-4:  # near 180°: the antisymmetric part vanishes; axis from R + I
+        B = (R_33 + np.eye(3)) / 2.0
+        axis = B[:, int(np.argmax(np.diag(B)))]
+        return angle * axis / np.linalg.norm(axis)
+    return angle * w / (2.0 * np.sin(angle))
+
+
+def rotation_exp(w_3: np.ndarray) -> np.ndarray:
+    """Rotation matrix of an axis-angle vector (Rodrigues)."""
+    angle = float(np.linalg.norm(w_3))
+    if angle < 1e-12:
+        return np.eye(3)
+    k = w_3 / angle
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+
+
+def extrapolate_pose(prev_world_from_cam: np.ndarray, last_world_from_cam: np.ndarray, ratio: float) -> np.ndarray:
+    """Constant-velocity prediction: ``last`` moved on by ``ratio`` times the motion from ``prev``
+    to ``last``, expressed in ``last``'s camera frame (rotation vector and translation scaled)."""
+    delta = invert_pose(prev_world_from_cam) @ last_world_from_cam  # cam_prev_from_cam_last
+    step = make_pose(rotation_exp(ratio * rotation_log(delta[:3, :3])), ratio * delta[:3, 3])
+    return last_world_from_cam @ step
+
+
 def umeyama(src_N3: np.ndarray, dst_N3: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, float]:
     """Least-squares similarity/rigid transform ``T`` with ``dst ≈ s R src + t`` (Umeyama 1991).
 

@@ -52,8 +52,9 @@ def ransac_pose(
 ) -> RelocResult:
     """Robust ``world_from_cam`` from 3D–3D correspondences (same device, float32).
 
-    ``prior_world_from_cam`` (optional) joins the random hypotheses, so a pose that is still the
-    best explanation is kept rather than replaced by a worse random one. ``extra_*`` (optional):
+    ``prior_world_from_cam`` (optional, (4, 4) or (P, 4, 4) best first) joins the random
+    hypotheses, so a pose that is still the best explanation is kept rather than replaced by a
+    worse random one; the first prior alone is tried first when ``prior_accept_ratio`` > 0. ``extra_*`` (optional):
     more correspondences (e.g. descriptor matches to a posed keyframe) that are sampled, scored
     and refined with the map's; λ and ``inliers`` count the map's points only, so they keep
     saying how well the map explains the frame.
@@ -74,8 +75,11 @@ def ransac_pose(
         points_cam_N3 = torch.cat([points_cam_N3, extra_cam_K3])
         points_world_N3 = torch.cat([points_world_N3, extra_world_K3])
     thr2 = config.inlier_threshold_m**2
-    if prior_world_from_cam is not None and config.prior_accept_ratio > 0:
-        prior = torch.as_tensor(prior_world_from_cam, dtype=points_cam_N3.dtype, device=dev)
+    priors = None
+    if prior_world_from_cam is not None:
+        priors = torch.as_tensor(prior_world_from_cam, dtype=points_cam_N3.dtype, device=dev).reshape(-1, 4, 4)
+    if priors is not None and config.prior_accept_ratio > 0:
+        prior = priors[0]
         result, ratio_all = _refined(prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config, n)
         # with matches, all correspondences judge the prior (λ of a young map is low everywhere)
         if (ratio_all if n_extra else result.inlier_ratio) >= config.prior_accept_ratio:
@@ -83,8 +87,8 @@ def ransac_pose(
     h = config.hypotheses
     idx = torch.randint(0, int(points_cam_N3.shape[0]), (h, 3), generator=generator, device=_gen_device(generator)).to(dev)
     T = kabsch_batched(points_cam_N3[idx], points_world_N3[idx])  # (H, 4, 4)
-    if prior_world_from_cam is not None:
-        T = torch.cat([T, torch.as_tensor(prior_world_from_cam, dtype=T.dtype, device=dev)[None]])
+    if priors is not None:
+        T = torch.cat([T, priors])
     # residuals of every point under every hypothesis: (H, N)
     pred = torch.einsum("hij,nj->hni", T[:, :3, :3], points_cam_N3) + T[:, None, :3, 3]
     inl = ((pred - points_world_N3[None]).square().sum(-1) < thr2)

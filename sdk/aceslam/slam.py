@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from .config import SlamConfig
 from .features import FrameFeatures
+from .geometry import extrapolate_pose
 from .heads import SceneHead, build_head
 from .matching import mutual_matches
 from .ransac import RelocResult, ransac_pose
@@ -75,6 +76,7 @@ class AceSlam:
         self.samples_seen = 0
         self._last_keyframe_t = -np.inf
         self._failures = 0  # consecutive frames that failed to relocalize
+        self._previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
         # a window selected and relocalized by another thread (prepare_window), own random streams
         self._prepared: tuple[list[Keyframe], list[bool], list[RelocResult]] | None = None
         self._prepared_lock = threading.Lock()
@@ -94,7 +96,8 @@ class AceSlam:
         generator: torch.Generator | None = None,
         frame: Keyframe | None = None,
     ) -> RelocResult:
-        """Pose of a frame against the current map, from scratch (``prior`` joins as a hypothesis).
+        """Pose of a frame against the current map, from scratch (``prior`` (4, 4) or (P, 4, 4),
+        best guess first, joins the hypotheses).
         ``generator``: random stream (default: the system's; another thread passes its own).
         ``frame``: when given and matching is on, its descriptor matches to its reference
         keyframe join the map's correspondences."""
@@ -170,7 +173,8 @@ class AceSlam:
         candidate = Keyframe(feats, np.eye(4), 0.0, ref=ref, check=check)
         with self.timer.stage("relocalize"):
             prior = self.latest.world_from_cam if self.latest is not None else None
-            r = self.relocalize(feats, prior, frame=candidate)
+            priors = self._tracking_priors(feats.timestamp)
+            r = self.relocalize(feats, priors, frame=candidate)
         pose = r.world_from_cam if r.success else prior
         mcfg = self.config.mapping
         self._failures = 0 if r.success else self._failures + 1
@@ -185,11 +189,27 @@ class AceSlam:
         frame.world_from_cam, frame.inlier_ratio = pose.copy(), r.inlier_ratio
         if usable:
             self._failures = 0
-            self.latest = frame
+            self._previous, self.latest = self.latest, frame
         if is_kf:
             self.keyframes.append(frame)
             self._last_keyframe_t = feats.timestamp
         return FrameResult(feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, is_kf)
+
+    def _tracking_priors(self, timestamp: float) -> np.ndarray | None:
+        """Pose hypotheses for a new frame, best guess first, (P, 4, 4): the constant-velocity
+        prediction from the last two usable frames (when on and they are close in time), then the
+        last pose itself."""
+        if self.latest is None:
+            return None
+        last = self.latest.world_from_cam
+        prev, mcfg = self._previous, self.config.mapping
+        if prev is None or mcfg.motion_model_max_gap_s <= 0:
+            return last[None]
+        gap = self.latest.features.timestamp - prev.features.timestamp
+        if not 0.0 < gap <= mcfg.motion_model_max_gap_s:
+            return last[None]
+        ratio = min((timestamp - self.latest.features.timestamp) / gap, mcfg.motion_model_max_ratio)
+        return np.stack([extrapolate_pose(prev.world_from_cam, last, ratio), last])
 
     def _bootstrap(self, feats: FrameFeatures) -> FrameResult:
         """The first frame defines the world frame; the map is fitted to it before tracking."""

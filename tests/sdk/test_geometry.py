@@ -1,7 +1,17 @@
 import numpy as np
 import torch
 
-from aceslam.geometry import invert_pose, kabsch_batched, make_pose, matrix_to_quat_xyzw, quat_xyzw_to_matrix, umeyama
+from aceslam.geometry import (
+    extrapolate_pose,
+    invert_pose,
+    kabsch_batched,
+    make_pose,
+    matrix_to_quat_xyzw,
+    quat_xyzw_to_matrix,
+    rotation_exp,
+    rotation_log,
+    umeyama,
+)
 
 
 def _random_pose(rng):
@@ -42,3 +52,25 @@ def test_umeyama_matches_kabsch_and_inverse():
     T, s = umeyama(src, src @ T_true[:3, :3].T + T_true[:3, 3])
     assert s == 1.0 and np.abs(T - T_true).max() < 1e-9
     assert np.allclose(invert_pose(T_true) @ T_true, np.eye(4), atol=1e-12)
+
+
+def test_rotation_log_and_exp_round_trip_including_near_pi():
+    rng = np.random.default_rng(4)
+    for angle in [0.0, 1e-9, 0.3, 2.0, np.pi - 1e-6]:
+        axis = rng.normal(size=3)
+        w = angle * axis / np.linalg.norm(axis)
+        R = rotation_exp(w)
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.linalg.det(R) > 0
+        assert np.allclose(rotation_exp(rotation_log(R)), R, atol=1e-6)
+
+
+def test_extrapolate_pose_continues_a_constant_velocity():
+    rng = np.random.default_rng(5)
+    prev = _random_pose(rng)
+    step = make_pose(rotation_exp(np.array([0.02, -0.1, 0.05])), [0.03, -0.01, 0.02])  # in the camera frame
+    last = prev @ step
+    assert np.allclose(extrapolate_pose(prev, last, 1.0), last @ step, atol=1e-12)
+    assert np.allclose(extrapolate_pose(prev, last, 0.0), last, atol=1e-12)
+    twice = extrapolate_pose(prev, last, 2.0)  # rotation: exactly two steps; translation: 2x the step
+    assert np.allclose(twice[:3, :3], (last @ step @ step)[:3, :3], atol=1e-12)
+    assert np.allclose(invert_pose(last) @ twice[:, 3], [0.06, -0.02, 0.04, 1.0], atol=1e-12)

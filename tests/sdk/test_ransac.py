@@ -50,6 +50,15 @@ def test_prior_hypothesis_is_kept_when_best():
     assert np.linalg.norm(r.world_from_cam[:3, 3] - T[:3, 3]) < 0.01
 
 
+def test_several_priors_join_the_hypotheses():
+    cam, world, T = _scene(5, outlier_frac=0.9)
+    cfg = RansacConfig(hypotheses=1, refine_iterations=1)
+    far = T @ make_pose(np.eye(3), [1.0, 0.0, 0.0])
+    r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), prior_world_from_cam=np.stack([far, T]))
+    assert r.inlier_ratio > 0.08
+    assert np.linalg.norm(r.world_from_cam[:3, 3] - T[:3, 3]) < 0.01
+
+
 def test_prior_first_keeps_a_good_prior_and_falls_back_on_a_bad_one():
     cam, world, T = _scene(7)
     cfg = RansacConfig(prior_accept_ratio=0.3)

@@ -1,5 +1,7 @@
 """Bookkeeping of one optimisation cycle: which window frames have their poses moved."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -28,7 +30,8 @@ def _system(refine_global: bool, frames: int = 8) -> AceSlam:
     system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
     rng = np.random.default_rng(0)
     # tracking is not under test: every new frame localizes at the last pose
-    system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.copy(), 0.9, 58, 64)
+    # (tracking passes its hypotheses (P, 4, 4), the last pose last)
+    system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
     for i in range(frames):
         system.insert(_frame(i, rng))
     # every relocalization "succeeds" with a pose 1 m away: any pose the cycle may move, moves
@@ -107,3 +110,26 @@ def test_bad_finalize_settings_are_config_errors(bad):
 
     with pytest.raises(ConfigError):
         SlamConfig().with_overrides(mapping=bad)
+
+
+def test_tracking_prior_predicts_at_constant_velocity_first_then_the_last_pose():
+    cfg = SlamConfig(mode="offline").with_overrides(mapping={"bootstrap_steps": 1})
+    system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
+    rng = np.random.default_rng(0)
+    step = np.eye(4)
+    step[:3, 3] = [0.02, 0.0, 0.01]  # 2 cm / 1 cm per 0.2 s frame
+    system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
+    for i in range(3):
+        system.insert(_frame(i, rng))
+    last = system.latest.world_from_cam
+    priors = system._tracking_priors(timestamp=system.latest.features.timestamp + 0.1)  # half an interval on
+    assert priors.shape == (2, 4, 4) and np.array_equal(priors[1], last)
+    assert np.allclose(priors[0][:3, 3], last[:3, 3] + [0.01, 0.0, 0.005])
+    # frames too far apart in time for a velocity, or the model off: the last pose alone
+    system.insert(dataclasses.replace(_frame(3, rng), timestamp=2.0))  # 1.6 s after the one before
+    assert system._tracking_priors(timestamp=2.2).shape == (1, 4, 4)
+    off = AceSlam(cfg.with_overrides(mapping={"motion_model_max_gap_s": 0.0}), descriptor_dim=8, device=torch.device("cpu"))
+    off.relocalize = system.relocalize
+    for i in range(3):
+        off.insert(_frame(i, rng))
+    assert off._tracking_priors(timestamp=0.5).shape == (1, 4, 4)
