@@ -29,13 +29,15 @@ class FeatureConfig:
     # 300 frames, 512 → 1024: synthetic 3.6 → 2.6 cm, fr1/rpy 5.2 → 4.0; 2048: no better
     track_keypoints: int = 1024
     ace_weights: str | None = None  # path to user-supplied ACE encoder weights (never bundled)
-    num_threads: int = 1  # torch threads of the extraction thread
+    num_threads: int = 1  # torch threads of the real-time extraction thread (the other core maps)
 
     def __post_init__(self) -> None:
         if self.kind not in FEATURE_KINDS:
             raise ConfigError(f"unknown feature extractor {self.kind!r}; choose from {FEATURE_KINDS}")
         if not 0.1 <= self.scale <= 1.0:
             raise ConfigError(f"feature scale must be in [0.1, 1], got {self.scale}")
+        if self.num_threads < 1:
+            raise ConfigError(f"num_threads must be >= 1, got {self.num_threads}")
         if self.track_keypoints < 0:
             raise ConfigError(f"track_keypoints must be >= 0 (0 = none), got {self.track_keypoints}")
 

@@ -226,6 +226,8 @@ def _run_realtime(sequence, extractor, system, timer, progress):
 
     def camera_and_extraction() -> None:
         last, last_taken_at = -1, -np.inf
+        # this thread's own intra-op threads (OpenMP keeps the count per calling thread)
+        torch.set_num_threads(max(1, system.config.features.num_threads))
         try:
             while last < len(rel) - 1:
                 now = time.perf_counter() - start
