@@ -173,6 +173,8 @@ class MappingConfig:
             raise ConfigError(f"invalid mapping config: {self}")
         if self.match_keyframes_back < 1 or self.anchor_ratio_points < 1:
             raise ConfigError("match_keyframes_back and anchor_ratio_points must be >= 1")
+        if self.motion_model_max_gap_s < 0 or self.motion_model_max_ratio <= 0:
+            raise ConfigError("motion_model_max_gap_s must be >= 0 (0 = off) and motion_model_max_ratio > 0")
         if self.final_steps < 0 or not 0.0 < self.final_lr_ratio <= 1.0:
             raise ConfigError(f"final_steps must be >= 0 and final_lr_ratio in (0, 1], got {self.final_steps}, {self.final_lr_ratio}")
         if self.match_consistency_m < 0 or self.match_consistency_min < 0:

@@ -30,9 +30,9 @@ def cpu_fast(mode: str = "realtime") -> SlamConfig:
     # fr1/rpy SLAM seed 1 10.4 / 8.7 / 12.2 cm, synthetic scene seed 0 4.9 / 3.8 / 3.8 cm).
     # 32 map steps per cycle instead of 16: the window's relocalizations (a quarter of the mapping
     # thread) are paid half as often, so more of it trains the map, and the window is still
-    # refreshed at least once per 10 Hz frame. fr1/rpy, 300 frames, SLAM seeds 0-7, keyframe ATE
-    # mean 5.9 → 4.7 cm (better in 7 of 8); synthetic static 2.6 / 1.4 → 1.7 / 1.2, walking person
-    # 1.6 / 1.9 → 1.9 / 2.2 (within noise).
+    # refreshed at least once per 10 Hz frame. fr1/rpy, 300 frames, 11 runs alternating the two
+    # (SLAM seeds 0-7, then 0-2), keyframe ATE mean 5.7 → 4.4 cm (better in 9 of 11); synthetic
+    # static 2.6 / 1.4 → 1.7 / 1.2, walking person 1.6 / 1.9 → 1.9 / 2.2 (within noise).
     return SlamConfig(preset="cpu-fast").with_overrides(
         head={"grid": 8},
         ransac={"prior_accept_ratio": 0.3},

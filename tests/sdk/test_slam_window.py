@@ -104,8 +104,17 @@ def _real_sample(system, frames, total):
     return AceSlam._sample(system, frames, total)
 
 
-@pytest.mark.parametrize("bad", [{"final_steps": -1}, {"final_lr_ratio": 0.0}, {"final_lr_ratio": 1.5}])
-def test_bad_finalize_settings_are_config_errors(bad):
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"final_steps": -1},
+        {"final_lr_ratio": 0.0},
+        {"final_lr_ratio": 1.5},
+        {"motion_model_max_gap_s": -0.1},
+        {"motion_model_max_ratio": 0.0},
+    ],
+)
+def test_bad_finalize_and_motion_model_settings_are_config_errors(bad):
     from aceslam.errors import ConfigError
 
     with pytest.raises(ConfigError):
