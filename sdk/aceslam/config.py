@@ -83,7 +83,13 @@ class RansacConfig:
     refine_threshold_m: float = 0.05  # (match inliers weighted 5x or 100x the map's: worse)
 
     def __post_init__(self) -> None:
-        if self.hypotheses < 1 or self.inlier_threshold_m <= 0 or self.max_points < 3 or self.refine_threshold_m < 0:
+        if (
+            self.hypotheses < 1
+            or self.inlier_threshold_m <= 0
+            or self.max_points < 3
+            or self.refine_threshold_m < 0
+            or self.refine_iterations < 0
+        ):
             raise ConfigError(f"invalid RANSAC config: {self}")
 
 

@@ -208,7 +208,8 @@ class AceSlam:
         gap = self.latest.features.timestamp - prev.features.timestamp
         if not 0.0 < gap <= mcfg.motion_model_max_gap_s:
             return last[None]
-        ratio = min((timestamp - self.latest.features.timestamp) / gap, mcfg.motion_model_max_ratio)
+        # clamped: a stream whose timestamps step back must not extrapolate backwards
+        ratio = float(np.clip((timestamp - self.latest.features.timestamp) / gap, 0.0, mcfg.motion_model_max_ratio))
         return np.stack([extrapolate_pose(prev.world_from_cam, last, ratio), last])
 
     def _bootstrap(self, feats: FrameFeatures) -> FrameResult:

@@ -94,3 +94,11 @@ def test_tight_refinement_ignores_near_misses_of_moving_content():
         r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0), None, extra_cam, extra_world)
         errs[refine] = np.linalg.norm((invert_pose(T) @ r.world_from_cam)[:3, 3])
     assert errs[0.0] > 0.01 and errs[0.03] < 0.003
+
+
+def test_negative_refine_iterations_is_a_config_error():
+    import pytest
+    from aceslam.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        RansacConfig(refine_iterations=-1)

@@ -137,6 +137,10 @@ def test_tracking_prior_predicts_at_constant_velocity_first_then_the_last_pose()
     # frames too far apart in time for a velocity, or the model off: the last pose alone
     system.insert(dataclasses.replace(_frame(3, rng), timestamp=2.0))  # 1.6 s after the one before
     assert system._tracking_priors(timestamp=2.2).shape == (1, 4, 4)
+    # a timestamp that steps back predicts no backward motion: the prediction is the last pose
+    system.insert(dataclasses.replace(_frame(4, rng), timestamp=2.2))
+    back = system._tracking_priors(timestamp=2.1)
+    assert back.shape == (2, 4, 4) and np.allclose(back[0], back[1])
     off = AceSlam(cfg.with_overrides(mapping={"motion_model_max_gap_s": 0.0}), descriptor_dim=8, device=torch.device("cpu"))
     off.relocalize = system.relocalize
     for i in range(3):
