@@ -81,6 +81,10 @@ class RansacConfig:
     # Moving content within τ of the right pose otherwise biases every step: synthetic walking
     # person, offline keyframe ATE 24.5 → 6.9 cm (fr1/rpy 4.5 → 5.0, static synthetic 3.7 → 2.5)
     refine_threshold_m: float = 0.05  # (match inliers weighted 5x or 100x the map's: worse)
+    # after the Kabsch refinement: Gauss–Newton steps that weigh each residual along its viewing
+    # ray less than across it, as the frame's own inliers say depth noise grows with distance
+    # (ransac._ray_weights; 0 = off, plain Kabsch)
+    ray_iterations: int = 3
 
     def __post_init__(self) -> None:
         if (
@@ -89,6 +93,7 @@ class RansacConfig:
             or self.max_points < 3
             or self.refine_threshold_m < 0
             or self.refine_iterations < 0
+            or self.ray_iterations < 0
         ):
             raise ConfigError(f"invalid RANSAC config: {self}")
 
@@ -161,6 +166,15 @@ class MappingConfig:
     # confirmed matches: Bonn 15.7 / 18.3, fr1/rpy 3.7 / 5.8 / 5.3 (little overlap that far back)
     match_consistency_m: float = 0.0
     match_consistency_min: int = 30
+    # moving content (aceslam.dynamics): a matched tracking keypoint whose world point moved more
+    # than this since the reference keyframe is moving (0 = off); dense features with more moving
+    # than static matched keypoints within ``moving_radius_m`` (3D) neither score nor train the
+    # map. Offline keyframe ATE, 300 frames, SLAM seeds 0 / 1, 1 torch thread, off → 0.15 m: Bonn
+    # crowd 33.3 / 22.9 → 11.9 / 12.1 cm (0.10: 12.2, 0.25: 17.6 for seed 0); fr1/rpy 3.0 / 3.4 →
+    # 3.8 / 3.9 (false alarms on a static scene); synthetic walking person 1.69 → 1.61, static
+    # 1.23 → 1.23. Confirming the motion against the keyframe twice as far back: Bonn 33 / 34.
+    moving_threshold_m: float = 0.15
+    moving_radius_m: float = 0.2
     # after the last frame: map steps over all keyframes at their poses, the learning rate decaying
     # linearly to final_lr_ratio of its value (AceSlam.finalize; 0 = none). Windowed cycles favour
     # new keyframes and the map forgets older ones; 4,000 steps (7-20 s on this CPU) refit them
@@ -183,6 +197,8 @@ class MappingConfig:
             raise ConfigError("motion_model_max_gap_s must be >= 0 (0 = off) and motion_model_max_ratio > 0")
         if self.final_steps < 0 or not 0.0 < self.final_lr_ratio <= 1.0:
             raise ConfigError(f"final_steps must be >= 0 and final_lr_ratio in (0, 1], got {self.final_steps}, {self.final_lr_ratio}")
+        if self.moving_threshold_m < 0 or self.moving_radius_m <= 0:
+            raise ConfigError("moving_threshold_m must be >= 0 (0 = off) and moving_radius_m > 0")
         if self.match_consistency_m < 0 or self.match_consistency_min < 0:
             raise ConfigError("match_consistency_m and match_consistency_min must be >= 0 (0 m = off)")
         if not -1.0 <= self.match_min_similarity <= 1.0:

@@ -151,3 +151,69 @@ def kabsch_batched(src_BN3: torch.Tensor, dst_BN3: torch.Tensor, weights_BN: tor
     T[:, :3, 3] = t
     T[:, 3, 3] = 1
     return T
+
+
+def _skew_N33(v_N3: torch.Tensor) -> torch.Tensor:
+    z = torch.zeros_like(v_N3[:, 0])
+    return torch.stack(
+        [
+            torch.stack([z, -v_N3[:, 2], v_N3[:, 1]], -1),
+            torch.stack([v_N3[:, 2], z, -v_N3[:, 0]], -1),
+            torch.stack([-v_N3[:, 1], v_N3[:, 0], z], -1),
+        ],
+        -2,
+    )
+
+
+def _so3_exp_torch(w_3: torch.Tensor) -> torch.Tensor:
+    angle = torch.linalg.norm(w_3)
+    if float(angle) < 1e-12:
+        return torch.eye(3, dtype=w_3.dtype, device=w_3.device)
+    K = _skew_N33((w_3 / angle)[None])[0]
+    return torch.eye(3, dtype=w_3.dtype, device=w_3.device) + torch.sin(angle) * K + (1 - torch.cos(angle)) * (K @ K)
+
+
+def ray_weighted_refine(
+    world_from_cam_44: torch.Tensor,
+    cam_N3: torch.Tensor,
+    world_N3: torch.Tensor,
+    depth_weight: float | torch.Tensor,
+    iterations: int,
+) -> torch.Tensor:
+    """Gauss–Newton on ``Σ eᵀ W e`` with ``e = R cam + t − world`` and ``W = I − (1 − w) u uᵀ``,
+    ``u`` the viewing ray of the camera point (in world axes), ``w = depth_weight`` in (0, 1]
+    (a float, or (N,) per point).
+
+    The residual along the ray (the depth sensor's error, which grows with distance) counts
+    ``w`` times the residual across it (the pixel's, small and known). Plain Kabsch (w = 1)
+    weighs both alike, so in a far scene a small rotation and an opposite sideways translation
+    trade off almost freely. Returns the refined ``world_from_cam`` (4, 4), dtype of the input;
+    the input itself when the system is degenerate.
+    """
+    dt = world_from_cam_44.dtype
+    T = world_from_cam_44.double()
+    R, t = T[:3, :3].clone(), T[:3, 3].clone()
+    p, X = cam_N3.double(), world_N3.double()
+    u = p / torch.linalg.norm(p, dim=1, keepdim=True).clamp_min(1e-9)
+    c = 1.0 - torch.as_tensor(depth_weight, dtype=torch.float64, device=p.device).reshape(-1, 1, 1)
+    eye = torch.eye(3, dtype=torch.float64, device=p.device)
+    for _ in range(iterations):
+        q = p @ R.T
+        e = q + t - X
+        uw = u @ R.T
+        J = torch.cat([-_skew_N33(q), eye.expand(len(q), 3, 3)], dim=2)  # (N, 3, 6)
+        WJ = J - c * uw[:, :, None] * torch.einsum("nk,nkj->nj", uw, J)[:, None, :]
+        We = e - c[:, :, 0] * uw * (uw * e).sum(-1, keepdim=True)
+        H = torch.einsum("nki,nkj->ij", J, WJ)
+        g = torch.einsum("nki,nk->i", J, We)
+        try:
+            delta = -torch.linalg.solve(H, g)
+        except RuntimeError:  # singular: too few or collinear points
+            break
+        if not bool(torch.isfinite(delta).all()):
+            break
+        dR = _so3_exp_torch(delta[:3])
+        R, t = dR @ R, t + delta[3:]
+    out = torch.eye(4, dtype=torch.float64, device=p.device)
+    out[:3, :3], out[:3, 3] = R, t
+    return out.to(dt)

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from .config import RansacConfig
-from .geometry import kabsch_batched
+from .geometry import kabsch_batched, ray_weighted_refine
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,10 @@ def _refined(
             break
         pose = kabsch_batched(cam_N3[mask][None], world_N3[mask][None])[0]
         mask = _inliers(pose, cam_N3, world_N3, refine2)
+    if config.ray_iterations > 0 and int(mask.sum()) >= 6:
+        w = _ray_weights(pose, cam_N3, world_N3, mask, n_map)
+        pose = ray_weighted_refine(pose, cam_N3[mask], world_N3[mask], w[mask], config.ray_iterations)
+        mask = _inliers(pose, cam_N3, world_N3, refine2)
     if refine2 != thr2:
         mask = _inliers(pose, cam_N3, world_N3, thr2)  # λ is always counted at τ
     total = int(cam_N3.shape[0])
@@ -130,3 +134,27 @@ def _refined(
         and bool(np.isfinite(pose_np).all())
     )
     return RelocResult(ok, pose_np, ratio, count, n_map), count_all / total
+
+
+
+def _ray_weights(pose: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, mask: torch.Tensor, n_map: int) -> torch.Tensor:
+    """(N,) weight of each residual along its viewing ray relative to across it, from a noise
+    model fitted to this frame's inliers: ``σ_along² = σ_across² + k² d⁴`` (depth noise grows with
+    the square of the distance ``d``), weight ``σ_across² / σ_along²`` in [0.02, 1].
+
+    Fitted on the tracking-match inliers when there are 30 or more (their world points come from
+    another frame's depth, so they carry the sensor's noise; the map's predictions are smoother),
+    else on all inliers. Exact depth (synthetic scenes) fits ``k ≈ 0``: weights ≈ 1, plain Kabsch.
+    """
+    sel = mask.clone()
+    sel[:n_map] = False
+    if int(sel.sum()) < 30:
+        sel = mask
+    e = cam_N3 @ pose[:3, :3].T + pose[:3, 3] - world_N3
+    ray = (cam_N3 / cam_N3.norm(dim=1, keepdim=True).clamp_min(1e-9)) @ pose[:3, :3].T
+    along2 = (e * ray).sum(-1).square()
+    across2 = (e.square().sum(-1) - along2) / 2  # per lateral axis
+    d4 = cam_N3.norm(dim=1).pow(4)
+    s_across = across2[sel].mean()
+    k2 = (((along2[sel] - s_across) * d4[sel]).sum() / d4[sel].square().sum().clamp_min(1e-12)).clamp_min(0)
+    return (s_across / (s_across + k2 * d4).clamp_min(1e-12)).clamp(0.02, 1.0)

@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from .config import SlamConfig
+from .dynamics import inherited_flags, moved_keypoints, static_features
 from .features import FrameFeatures
 from .geometry import extrapolate_pose
 from .heads import SceneHead, build_head
@@ -45,6 +46,11 @@ class Keyframe:
     # an older keyframe that checks the matches to ``ref`` (moving content disagrees), and the matches to it
     check: "Keyframe | None" = None
     check_matches: tuple[torch.Tensor, torch.Tensor] | None = None
+    # moving content (see :mod:`aceslam.dynamics`): tracking keypoints on it, and the dense
+    # features that are static (None: all), which alone are scored and train the map
+    moving_K: torch.Tensor | None = None
+    moved_K: torch.Tensor | None = None  # those seen moving here (the others inherited the flag)
+    static_N: torch.Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -95,32 +101,36 @@ class AceSlam:
         prior_world_from_cam: np.ndarray | None = None,
         generator: torch.Generator | None = None,
         frame: Keyframe | None = None,
+        matches: bool = True,
     ) -> RelocResult:
         """Pose of a frame against the current map, from scratch (``prior`` (4, 4) or (P, 4, 4),
         best guess first, joins the hypotheses).
         ``generator``: random stream (default: the system's; another thread passes its own).
-        ``frame``: when given and matching is on, its descriptor matches to its reference
-        keyframe join the map's correspondences."""
+        ``frame``: when given, only its static features are scored and, when matching is on (and
+        ``matches``), its descriptor matches to its reference keyframe join the map's
+        correspondences."""
         cfg = self.config.ransac
         generator = generator or self.generator
-        desc, pts = feats.descriptors_ND, feats.points_cam_N3
-        if len(feats) > cfg.max_points:  # score a random subset: the MLP pass is the cost
-            keep = torch.randperm(len(feats), generator=generator)[: cfg.max_points].to(self.device)
+        desc, pts = _static(feats, frame)
+        if len(desc) > cfg.max_points:  # score a random subset: the MLP pass is the cost
+            keep = torch.randperm(len(desc), generator=generator)[: cfg.max_points].to(self.device)
             desc, pts = desc[keep], pts[keep]
         with torch.no_grad():
             world = self.head(desc)
-        extra_cam, extra_world = self._reference_correspondences(frame)
+        extra_cam, extra_world = self._reference_correspondences(frame) if matches else (None, None)
         return ransac_pose(pts, world, cfg, generator, prior_world_from_cam, extra_cam, extra_world)
 
-    def inlier_ratio_at(self, feats: FrameFeatures, world_from_cam: np.ndarray, generator: torch.Generator | None = None) -> float:
+    def inlier_ratio_at(
+        self, feats: FrameFeatures, world_from_cam: np.ndarray, generator: torch.Generator | None = None, frame: Keyframe | None = None
+    ) -> float:
         """λ of a frame at a fixed pose: the share of (up to ``anchor_ratio_points``) features whose
         map prediction lies within τ of their observed world point. For anchors, whose poses do
         not move: no RANSAC, fewer points (λ to ±3%)."""
         cfg = self.config.ransac
         n = min(cfg.max_points, self.config.mapping.anchor_ratio_points)
-        desc, pts = feats.descriptors_ND, feats.points_cam_N3
-        if len(feats) > n:
-            keep = torch.randperm(len(feats), generator=generator or self.generator)[:n].to(self.device)
+        desc, pts = _static(feats, frame)
+        if len(desc) > n:
+            keep = torch.randperm(len(desc), generator=generator or self.generator)[:n].to(self.device)
             desc, pts = desc[keep], pts[keep]
         if len(desc) == 0:
             return 0.0
@@ -142,6 +152,9 @@ class AceSlam:
         if frame.ref_matches is None:
             frame.ref_matches = self._matches(a, frame.ref.features)
         ia, world = self._matched_world(frame.ref, *frame.ref_matches)
+        if frame.moving_K is not None:
+            keep = ~frame.moving_K[ia]
+            ia, world = ia[keep], world[keep]
         if frame.check is not None and mcfg.match_consistency_m > 0 and frame.check.features.track_descriptors_KD is not None:
             if frame.check_matches is None:
                 frame.check_matches = self._matches(a, frame.check.features)
@@ -171,6 +184,7 @@ class AceSlam:
         ref = self.keyframes[-min(len(self.keyframes), back)]
         check = self.keyframes[-2 * back] if len(self.keyframes) >= 2 * back else None
         candidate = Keyframe(feats, np.eye(4), 0.0, ref=ref, check=check)
+        self._mark_moving(candidate, posed=False)
         with self.timer.stage("relocalize"):
             prior = self.latest.world_from_cam if self.latest is not None else None
             priors = self._tracking_priors(feats.timestamp)
@@ -187,6 +201,8 @@ class AceSlam:
         )
         frame = candidate
         frame.world_from_cam, frame.inlier_ratio = pose.copy(), r.inlier_ratio
+        if r.success:
+            self._mark_moving(frame, posed=True)
         if usable:
             self._failures = 0
             self._previous, self.latest = self.latest, frame
@@ -194,6 +210,33 @@ class AceSlam:
             self.keyframes.append(frame)
             self._last_keyframe_t = feats.timestamp
         return FrameResult(feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, is_kf)
+
+    def _mark_moving(self, frame: Keyframe, posed: bool) -> None:
+        """Flag ``frame``'s moving content (when on and it has tracking keypoints matched to its
+        reference): before its pose is known, the keypoints matched to the reference's moving
+        ones; once posed, also those whose world point moved since the reference."""
+        mcfg = self.config.mapping
+        a = frame.features
+        if mcfg.moving_threshold_m <= 0 or frame.ref is None or mcfg.match_min_similarity >= 1.0:
+            return
+        if a.track_descriptors_KD is None or frame.ref.features.track_descriptors_KD is None:
+            return
+        with self.timer.stage("moving_content"):
+            if frame.ref_matches is None:
+                frame.ref_matches = self._matches(a, frame.ref.features)
+            ia, ib = frame.ref_matches
+            # one generation only: inherited flags passed on would never be cleared
+            moving = inherited_flags(frame.ref.moved_K, len(a.track_points_K3), ia, ib)
+            if posed:
+                frame.moved_K = moved_keypoints(
+                    a.track_points_K3, frame.world_from_cam, frame.ref.features.track_points_K3,
+                    frame.ref.world_from_cam, ia, ib, mcfg.moving_threshold_m,
+                )
+                moving = moving | frame.moved_K
+            matched = torch.zeros_like(moving)
+            matched[ia] = True
+            frame.moving_K = moving
+            frame.static_N = static_features(a.points_cam_N3, a.track_points_K3, moving, matched, mcfg.moving_radius_m)
 
     def _tracking_priors(self, timestamp: float) -> np.ndarray | None:
         """Pose hypotheses for a new frame, best guess first, (P, 4, 4): the constant-velocity
@@ -246,7 +289,7 @@ class AceSlam:
         for kf, may_move, r in zip(window, movable, results):
             if r is None and not may_move:
                 with self.timer.stage("window_anchor_ratio"):
-                    kf.inlier_ratio = self.inlier_ratio_at(kf.features, kf.world_from_cam)
+                    kf.inlier_ratio = self.inlier_ratio_at(kf.features, kf.world_from_cam, frame=kf)
             else:
                 if r is None:
                     with self.timer.stage("window_relocalize"):
@@ -303,17 +346,18 @@ class AceSlam:
 
     def _sample(self, frames: list[Keyframe], total: int) -> tuple[torch.Tensor, torch.Tensor]:
         """Draw ``total`` (descriptor, world target) pairs from ``frames`` with their poses fixed."""
-        sizes = np.array([len(f.features) for f in frames])
+        static = [_static(f.features, f) for f in frames]
+        sizes = np.array([len(d) for d, _ in static])
         ratios = np.array([f.inlier_ratio for f in frames])
         counts = feature_counts(sizes, ratios, total, self.config.mapping.beta, self.rng)
         descs, targets = [], []
-        for f, c in zip(frames, counts):
+        for f, (desc_f, pts_f), c in zip(frames, static, counts):
             if c == 0:
                 continue
-            i = torch.randint(0, len(f.features), (int(c),), generator=self.generator).to(self.device)
+            i = torch.randint(0, len(desc_f), (int(c),), generator=self.generator).to(self.device)
             T = torch.as_tensor(f.world_from_cam, dtype=torch.float32, device=self.device)
-            descs.append(f.features.descriptors_ND[i])
-            targets.append(f.features.points_cam_N3[i] @ T[:3, :3].T + T[:3, 3])
+            descs.append(desc_f[i])
+            targets.append(pts_f[i] @ T[:3, :3].T + T[:3, 3])
         desc, target = torch.cat(descs), torch.cat(targets)
         perm = torch.randperm(len(desc), generator=self.generator).to(self.device)
         return desc[perm], target[perm]
@@ -363,7 +407,7 @@ class AceSlam:
         """Every keyframe relocalized against the final map (the paper's evaluated trajectory)."""
         out = []
         for kf in self.keyframes:
-            r = self.relocalize(kf.features, kf.world_from_cam)
+            r = self.relocalize(kf.features, kf.world_from_cam, frame=kf, matches=False)
             out.append((kf, r))
         return out
 
@@ -373,8 +417,18 @@ class AceSlam:
             world = self.head(kf.features.descriptors_ND)
         T = torch.as_tensor(world_from_cam, dtype=torch.float32, device=self.device)
         obs = kf.features.points_cam_N3 @ T[:3, :3].T + T[:3, 3]
-        mask = ((world - obs).square().sum(-1) < self.config.ransac.inlier_threshold_m**2).cpu().numpy()
+        mask = (world - obs).square().sum(-1) < self.config.ransac.inlier_threshold_m**2
+        if kf.static_N is not None:
+            mask &= kf.static_N
+        mask = mask.cpu().numpy()
         return world.cpu().numpy()[mask], kf.features.colors_N3[mask]
+
+
+def _static(feats: FrameFeatures, frame: Keyframe | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Descriptors and camera points of the features not on moving content."""
+    if frame is None or frame.static_N is None:
+        return feats.descriptors_ND, feats.points_cam_N3
+    return feats.descriptors_ND[frame.static_N], feats.points_cam_N3[frame.static_N]
 
 
 def _make_optimizer(head: torch.nn.Module, lr: float, device: torch.device) -> torch.optim.Optimizer:

@@ -7,6 +7,7 @@ from aceslam.geometry import (
     kabsch_batched,
     make_pose,
     matrix_to_quat_xyzw,
+    ray_weighted_refine,
     quat_xyzw_to_matrix,
     rotation_exp,
     rotation_log,
@@ -74,3 +75,39 @@ def test_extrapolate_pose_continues_a_constant_velocity():
     twice = extrapolate_pose(prev, last, 2.0)  # rotation: exactly two steps; translation: 2x the step
     assert np.allclose(twice[:3, :3], (last @ step @ step)[:3, :3], atol=1e-12)
     assert np.allclose(invert_pose(last) @ twice[:, 3], [0.06, -0.02, 0.04, 1.0], atol=1e-12)
+
+
+def _far_scene(rng, n=400):
+    """Points 3–5 m ahead in a 50° field of view (camera frame), and a ground-truth pose."""
+    d = rng.uniform(3.0, 5.0, n)
+    dirs = np.stack([rng.uniform(-0.45, 0.45, n), rng.uniform(-0.35, 0.35, n), np.ones(n)], 1)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    T = make_pose(rotation_exp(rng.normal(0, 0.2, 3)), rng.normal(0, 0.5, 3))
+    return dirs * d[:, None], dirs, T
+
+
+def test_ray_weighted_refine_is_exact_on_noiseless_points():
+    rng = np.random.default_rng(0)
+    cam, _, T = _far_scene(rng)
+    world = cam @ T[:3, :3].T + T[:3, 3]
+    start = T @ make_pose(rotation_exp(np.array([0.03, -0.02, 0.01])), np.array([0.05, -0.04, 0.02]))
+    for w in (1.0, 0.1, torch.full((len(cam),), 0.3, dtype=torch.float64)):
+        out = ray_weighted_refine(torch.tensor(start), torch.tensor(cam), torch.tensor(world), w, 5)
+        assert np.abs(out.numpy() - T).max() < 1e-9
+
+
+def test_ray_weighted_refine_beats_kabsch_under_depth_noise():
+    """Depth noise along the rays (5 cm at 3–5 m), 5 mm across: down-weighting the along-ray
+    residual recovers the pose far better than plain Kabsch, in every one of 20 trials."""
+    rng = np.random.default_rng(1)
+    worse = []
+    for _ in range(20):
+        cam, dirs, T = _far_scene(rng)
+        noisy = cam + dirs * rng.normal(0, 0.05, (len(cam), 1)) + rng.normal(0, 0.005, cam.shape)
+        world = torch.tensor(cam @ T[:3, :3].T + T[:3, 3])
+        kabsch = kabsch_batched(torch.tensor(noisy)[None], world[None])[0]
+        refined = ray_weighted_refine(kabsch, torch.tensor(noisy), world, 0.01, 5)
+        err_k = np.linalg.norm(kabsch.numpy()[:3, 3] - T[:3, 3])
+        err_r = np.linalg.norm(refined.numpy()[:3, 3] - T[:3, 3])
+        worse.append(err_r / err_k)
+    assert max(worse) < 1.0 and np.median(worse) < 0.5, worse

@@ -102,3 +102,32 @@ def test_negative_refine_iterations_is_a_config_error():
 
     with pytest.raises(ConfigError):
         RansacConfig(refine_iterations=-1)
+
+
+def test_ray_weights_follow_the_depth_noise_of_the_frame():
+    """The fitted noise model: ~1 everywhere for exact depth; with depth noise growing as d²
+    (matches carry it), far points weigh less along their rays than near ones."""
+    from aceslam.ransac import _ray_weights
+
+    g = torch.Generator().manual_seed(0)
+    n = 600
+    d = 1.0 + 4.0 * torch.rand(n, generator=g)
+    dirs = torch.nn.functional.normalize(torch.cat([torch.rand(n, 2, generator=g) - 0.5, torch.ones(n, 1)], 1), dim=1)
+    cam = dirs * d[:, None]
+    lateral = 0.01 * torch.randn(n, 3, generator=g)
+    pose = torch.eye(4)
+    mask = torch.ones(n, dtype=torch.bool)
+    exact = _ray_weights(pose, cam, cam + lateral, mask, n_map=300)
+    assert float(exact.min()) > 0.6  # isotropic noise: (nearly) plain Kabsch
+    noisy = cam + lateral + dirs * (0.004 * d**2 * torch.randn(n, generator=g))[:, None]
+    w = _ray_weights(pose, cam, noisy, mask, n_map=300)
+    near, far = w[d < 1.5].mean(), w[d > 4.0].mean()
+    assert far < 0.2 < 0.5 < near, (float(near), float(far))
+
+
+def test_ransac_with_ray_refinement_still_recovers_the_pose():
+    cam, world, T = _scene(5, noise=0.02)
+    for iters in (0, 3):
+        r = ransac_pose(cam, world, RansacConfig(ray_iterations=iters), torch.Generator().manual_seed(5))
+        d = invert_pose(T) @ r.world_from_cam
+        assert r.success and np.linalg.norm(d[:3, 3]) < 0.02 and rotation_angle_deg(d[:3, :3]) < 1.0

@@ -48,3 +48,26 @@ def test_offline_mode_is_deterministic_for_a_seed():
     a = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
     b = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
     assert np.array_equal(a, b)
+
+
+def test_moving_content_is_masked_out_of_the_map():
+    """Walking person: the features flagged as moving lie mostly on the person (measured 60
+    frames, scene seeds 0 / 1 / 2: precision 69 / 61 / 60%, recall 94 / 96 / 56%), twice the
+    share of the person in those frames (22%), and the trajectory stays accurate."""
+    seq = SyntheticSequence(preset("dynamic", num_frames=60, width=320, height=240, fx=262.5, fy=262.5, seed=1))
+    run = run_slam(seq, _offline())
+    gt = seq.ground_truth
+    on_person, flagged = [], []
+    for kf in run.system.keyframes:
+        box = seq.moving_box(kf.features.index)
+        if box is None:
+            continue
+        T = gt.world_from_cam_F44[kf.features.index]
+        world = kf.features.points_cam_N3.numpy() @ T[:3, :3].T + T[:3, 3]
+        on_person.append(box.distance_to(world) < 0.05)
+        flagged.append(np.zeros(len(world), bool) if kf.static_N is None else ~kf.static_N.numpy())
+    on, flag = np.concatenate(on_person), np.concatenate(flagged)
+    precision, recall = (on & flag).sum() / max(flag.sum(), 1), (on & flag).sum() / max(on.sum(), 1)
+    # the person covers ~22% of the features of the frames it is in
+    assert precision > max(0.4, 2 * on.mean()) and recall > 0.5, (precision, recall, on.mean())
+    assert ate_rmse(gt, run.keyframe_trajectory).rmse_m < 0.05
