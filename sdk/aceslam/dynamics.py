@@ -62,9 +62,12 @@ def static_features(
     ones lie within ``radius_m`` of it (camera frame, metres). None when nothing moves (all static)."""
     if not bool(moving_K.any()):
         return None
+    # distances to the (few) moving keypoints first; to the static ones only where that matters
+    n_moving = (torch.cdist(points_cam_N3, keypoints_cam_K3[moving_K]) < radius_m).sum(1)
+    static_N = n_moving == 0
+    near = ~static_N
     static_K = matched_K & ~moving_K
-    near = torch.cdist(points_cam_N3, keypoints_cam_K3[moving_K | static_K]) < radius_m  # (N, k)
-    kinds = moving_K[moving_K | static_K]
-    n_moving = near[:, kinds].sum(1)
-    n_static = near[:, ~kinds].sum(1)
-    return ~((n_moving > 0) & (n_moving >= n_static))
+    if bool(static_K.any()) and bool(near.any()):
+        n_static = (torch.cdist(points_cam_N3[near], keypoints_cam_K3[static_K]) < radius_m).sum(1)
+        static_N[near] = n_moving[near] < n_static
+    return static_N

@@ -195,25 +195,30 @@ def ray_weighted_refine(
     R, t = T[:3, :3].clone(), T[:3, 3].clone()
     p, X = cam_N3.double(), world_N3.double()
     u = p / torch.linalg.norm(p, dim=1, keepdim=True).clamp_min(1e-9)
-    c = 1.0 - torch.as_tensor(depth_weight, dtype=torch.float64, device=p.device).reshape(-1, 1, 1)
+    c = (1.0 - torch.as_tensor(depth_weight, dtype=torch.float64, device=p.device)).expand(len(p))[:, None]
     eye = torch.eye(3, dtype=torch.float64, device=p.device)
     for _ in range(iterations):
+        # normal equations of J = [-[q]x, I] and W = I - c u u^T in closed form (v = u x q):
+        # H_rr = sum(|q|^2 I - q q^T) - sum(c v v^T), H_rt = [sum q]x + sum(c v u^T), H_tt = N I - sum(c u u^T)
         q = p @ R.T
-        e = q + t - X
         uw = u @ R.T
-        J = torch.cat([-_skew_N33(q), eye.expand(len(q), 3, 3)], dim=2)  # (N, 3, 6)
-        WJ = J - c * uw[:, :, None] * torch.einsum("nk,nkj->nj", uw, J)[:, None, :]
-        We = e - c[:, :, 0] * uw * (uw * e).sum(-1, keepdim=True)
-        H = torch.einsum("nki,nkj->ij", J, WJ)
-        g = torch.einsum("nki,nk->i", J, We)
+        e = q + t - X
+        We = e - c * uw * (uw * e).sum(-1, keepdim=True)
+        v = torch.linalg.cross(uw, q)
+        cv, cu = c * v, c * uw
+        H = torch.empty(6, 6, dtype=torch.float64, device=p.device)
+        H[:3, :3] = (q * q).sum() * eye - q.T @ q - cv.T @ v
+        H[:3, 3:] = _skew_N33(q.sum(0)[None])[0] + cv.T @ uw
+        H[3:, :3] = H[:3, 3:].T
+        H[3:, 3:] = len(q) * eye - cu.T @ uw
+        g = torch.cat([torch.linalg.cross(q, We).sum(0), We.sum(0)])
         try:
             delta = -torch.linalg.solve(H, g)
         except RuntimeError:  # singular: too few or collinear points
             break
         if not bool(torch.isfinite(delta).all()):
             break
-        dR = _so3_exp_torch(delta[:3])
-        R, t = dR @ R, t + delta[3:]
+        R, t = _so3_exp_torch(delta[:3]) @ R, t + delta[3:]
     out = torch.eye(4, dtype=torch.float64, device=p.device)
     out[:3, :3], out[:3, 3] = R, t
     return out.to(dt)

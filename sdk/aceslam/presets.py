@@ -33,10 +33,13 @@ def cpu_fast(mode: str = "realtime") -> SlamConfig:
     # refreshed at least once per 10 Hz frame. fr1/rpy, 300 frames, 11 runs alternating the two
     # (SLAM seeds 0-7, then 0-2), keyframe ATE mean 5.7 → 4.4 cm (better in 9 of 11); synthetic
     # static 2.6 / 1.4 → 1.7 / 1.2, walking person 1.6 / 1.9 → 1.9 / 2.2 (within noise).
+    # Moving-content masks off: at 10 frames/s the real-time poses are coarser, and static points
+    # under fr1/rpy's fast rotations look moved (300 frames, keyframe ATE, masks on → off: fr1/rpy
+    # SLAM seeds 1 / 4 8.9 / 3.9 → 5.5 / 3.0 cm; Bonn crowd 26.6 → 22.5; walking person 1.8 → 1.9).
     return SlamConfig(preset="cpu-fast").with_overrides(
         head={"grid": 8},
         ransac={"prior_accept_ratio": 0.3},
-        mapping={"match_keyframes_back": 2, "steps_per_cycle": 32},
+        mapping={"match_keyframes_back": 2, "steps_per_cycle": 32, "moving_threshold_m": 0.0},
     )
 
 
@@ -45,7 +48,8 @@ def gpu(mode: str = "realtime") -> SlamConfig:
         features={"scale": 1.0, "num_threads": 1},
         head={"hidden": 256},
         ransac={"hypotheses": 256, "max_points": 4096},
-        mapping={"batch_size": 4096, "steps_per_cycle": 8, "window_local": 4, "window_global": 6},
+        mapping={"batch_size": 4096, "steps_per_cycle": 8, "window_local": 4, "window_global": 6}
+        | ({"moving_threshold_m": 0.0} if mode == "realtime" else {}),  # as cpu-fast (not measured on a GPU)
     )
 
 
