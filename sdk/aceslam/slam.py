@@ -337,7 +337,7 @@ class AceSlam:
         mcfg = self.config.mapping
         with self.timer.stage("feature_sampling"):
             desc, target = self._sample(frames, mcfg.batch_size * steps)
-        for s in range(steps):
+        for s in range(steps if len(desc) else 0):
             with self.timer.stage("map_step"):
                 sl = slice(s * mcfg.batch_size, (s + 1) * mcfg.batch_size)
                 self._step(desc[sl], target[sl])
@@ -358,6 +358,9 @@ class AceSlam:
             T = torch.as_tensor(f.world_from_cam, dtype=torch.float32, device=self.device)
             descs.append(desc_f[i])
             targets.append(pts_f[i] @ T[:3, :3].T + T[:3, 3])
+        if not descs:  # every feature of the window on moving content
+            empty = torch.empty(0, device=self.device)
+            return empty.reshape(0, frames[0].features.descriptors_ND.shape[1]), empty.reshape(0, 3)
         desc, target = torch.cat(descs), torch.cat(targets)
         perm = torch.randperm(len(desc), generator=self.generator).to(self.device)
         return desc[perm], target[perm]
