@@ -112,6 +112,8 @@ def _real_sample(system, frames, total):
         {"final_lr_ratio": 1.5},
         {"motion_model_max_gap_s": -0.1},
         {"motion_model_max_ratio": 0.0},
+        {"moving_threshold_m": -0.1},
+        {"moving_radius_m": 0.0},
     ],
 )
 def test_bad_finalize_and_motion_model_settings_are_config_errors(bad):
@@ -146,3 +148,10 @@ def test_tracking_prior_predicts_at_constant_velocity_first_then_the_last_pose()
     for i in range(3):
         off.insert(_frame(i, rng))
     assert off._tracking_priors(timestamp=0.5).shape == (1, 4, 4)
+
+
+def test_negative_ray_iterations_are_a_config_error():
+    from aceslam.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        SlamConfig().with_overrides(ransac={"ray_iterations": -1})
