@@ -117,9 +117,10 @@ def _refined(
         pose = kabsch_batched(cam_N3[mask][None], world_N3[mask][None])[0]
         mask = _inliers(pose, cam_N3, world_N3, refine2)
     if config.ray_iterations > 0 and int(mask.sum()) >= 6:
-        w = _ray_weights(pose, cam_N3, world_N3, mask, n_map)
-        pose = ray_weighted_refine(pose, cam_N3[mask], world_N3[mask], w[mask], config.ray_iterations)
-        mask = _inliers(pose, cam_N3, world_N3, refine2)
+        w = _ray_weights(pose, cam_N3, world_N3, mask, n_map)[mask]
+        if float(w.min()) < 0.99:  # all ≈ 1 (exact depth): Kabsch already solved this
+            pose = ray_weighted_refine(pose, cam_N3[mask], world_N3[mask], w, config.ray_iterations)
+            mask = _inliers(pose, cam_N3, world_N3, refine2)
     if refine2 != thr2:
         mask = _inliers(pose, cam_N3, world_N3, thr2)  # λ is always counted at τ
     total = int(cam_N3.shape[0])
@@ -134,7 +135,6 @@ def _refined(
         and bool(np.isfinite(pose_np).all())
     )
     return RelocResult(ok, pose_np, ratio, count, n_map), count_all / total
-
 
 
 def _ray_weights(pose: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, mask: torch.Tensor, n_map: int) -> torch.Tensor:
