@@ -175,6 +175,18 @@ class MappingConfig:
     # 1.23 → 1.23. Confirming the motion against the keyframe twice as far back: Bonn 33 / 34.
     moving_threshold_m: float = 0.15
     moving_radius_m: float = 0.2
+    # masked dense features that the map already explains at the frame's pose (prediction within
+    # τ of the observed world point) are static after all. On fast, blurred rotations keypoints
+    # are mismatched and look moved (fr1/rpy: 8-19% of matches, as far apart with ground-truth
+    # poses); what the map explains did not move. Offline keyframe ATE, 300 frames, SLAM seed 0,
+    # 1 torch thread, off → on: fr1/rpy 3.8 → 2.75 cm; whole Bonn crowd (450 frames) 83 → 65
+    moving_map_check: bool = True
+    # a frame whose static share (dense features not masked as moving) is below this does not
+    # become a keyframe (0 = off): a view filled by people teaches the map little but misplaced
+    # content. With the map check, offline keyframe ATE, SLAM seed 0 (seed 1), 1 thread: whole
+    # Bonn crowd 65 → 13.6 (13.6) cm (0.6: 20.1, 0.8: 15.0), its first 300 frames 12.7; whole
+    # fr1/rpy 4.1 → 3.1, 300 frames 2.9 (3.5); walking person 1.5 (scene seed 1: 1.7)
+    keyframe_min_static_share: float = 0.7
     # after the last frame: map steps over all keyframes at their poses, the learning rate decaying
     # linearly to final_lr_ratio of its value (AceSlam.finalize; 0 = none). Windowed cycles favour
     # new keyframes and the map forgets older ones; 4,000 steps (7-20 s on this CPU) refit them
@@ -199,6 +211,8 @@ class MappingConfig:
             raise ConfigError(f"final_steps must be >= 0 and final_lr_ratio in (0, 1], got {self.final_steps}, {self.final_lr_ratio}")
         if self.moving_threshold_m < 0 or self.moving_radius_m <= 0:
             raise ConfigError("moving_threshold_m must be >= 0 (0 = off) and moving_radius_m > 0")
+        if not 0.0 <= self.keyframe_min_static_share <= 1.0:
+            raise ConfigError(f"keyframe_min_static_share is a share in [0, 1] (0 = off), got {self.keyframe_min_static_share}")
         if self.match_consistency_m < 0 or self.match_consistency_min < 0:
             raise ConfigError("match_consistency_m and match_consistency_min must be >= 0 (0 m = off)")
         if not -1.0 <= self.match_min_similarity <= 1.0:

@@ -52,6 +52,12 @@ class Keyframe:
     moved_K: torch.Tensor | None = None  # those seen moving here (the others inherited the flag)
     static_N: torch.Tensor | None = None
 
+    @property
+    def static_share(self) -> float:
+        """Share of the dense features not on moving content (1.0 when nothing moves)."""
+        n = len(self.features)
+        return 1.0 if self.static_N is None or n == 0 else float(self.static_N.sum()) / n
+
 
 @dataclass(frozen=True)
 class FrameResult:
@@ -64,6 +70,7 @@ class FrameResult:
     inliers: int
     success: bool
     is_keyframe: bool
+    static_share: float = 1.0  # share of the dense features not on moving content
 
 
 class AceSlam:
@@ -195,21 +202,22 @@ class AceSlam:
         # a frame that could not be localized must not train the map (its pose is a guess),
         # unless tracking has been lost for a while: then the guess is all there is
         usable = r.success or self._failures > mcfg.max_consecutive_failures
-        is_kf = usable and (
-            (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s)
-            or (r.inlier_ratio < mcfg.keyframe_min_inlier_ratio)
-        )
         frame = candidate
         frame.world_from_cam, frame.inlier_ratio = pose.copy(), r.inlier_ratio
         if r.success:
             self._mark_moving(frame, posed=True)
+        share = frame.static_share
+        is_kf = usable and share >= mcfg.keyframe_min_static_share and (
+            (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s)
+            or (r.inlier_ratio < mcfg.keyframe_min_inlier_ratio)
+        )
         if usable:
             self._failures = 0
             self._previous, self.latest = self.latest, frame
         if is_kf:
             self.keyframes.append(frame)
             self._last_keyframe_t = feats.timestamp
-        return FrameResult(feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, is_kf)
+        return FrameResult(feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, is_kf, share)
 
     def _mark_moving(self, frame: Keyframe, posed: bool) -> None:
         """Flag ``frame``'s moving content (when on and it has tracking keypoints matched to its
@@ -237,6 +245,26 @@ class AceSlam:
             matched[ia] = True
             frame.moving_K = moving
             frame.static_N = static_features(a.points_cam_N3, a.track_points_K3, moving, matched, mcfg.moving_radius_m)
+            if posed and mcfg.moving_map_check:
+                self._unmask_mapped(frame)
+
+    def _unmask_mapped(self, frame: Keyframe) -> None:
+        """Mark static again the masked dense features of a posed ``frame`` whose map prediction
+        lies within τ of their observed world point: what the map explains did not move (a
+        mismatched keypoint on a blurred frame flags static content; a person who walked on is
+        no longer where the map may have seen them)."""
+        if frame.static_N is None:
+            return
+        masked = torch.nonzero(~frame.static_N).squeeze(1)
+        if len(masked) == 0:
+            return
+        feats = frame.features
+        T = torch.as_tensor(frame.world_from_cam, dtype=torch.float32, device=self.device)
+        with torch.no_grad():
+            predicted = self.head(feats.descriptors_ND[masked])
+        observed = feats.points_cam_N3[masked] @ T[:3, :3].T + T[:3, 3]
+        explained = (predicted - observed).square().sum(-1) < self.config.ransac.inlier_threshold_m**2
+        frame.static_N[masked[explained]] = True
 
     def _tracking_priors(self, timestamp: float) -> np.ndarray | None:
         """Pose hypotheses for a new frame, best guess first, (P, 4, 4): the constant-velocity

@@ -114,6 +114,8 @@ def _real_sample(system, frames, total):
         {"motion_model_max_ratio": 0.0},
         {"moving_threshold_m": -0.1},
         {"moving_radius_m": 0.0},
+        {"keyframe_min_static_share": -0.1},
+        {"keyframe_min_static_share": 1.5},
     ],
 )
 def test_bad_finalize_and_motion_model_settings_are_config_errors(bad):
@@ -155,3 +157,27 @@ def test_negative_ray_iterations_are_a_config_error():
 
     with pytest.raises(ConfigError):
         SlamConfig().with_overrides(ransac={"ray_iterations": -1})
+
+
+def test_masked_features_the_map_explains_are_static_again():
+    """A feature flagged as moving whose map prediction lies within τ of its observed world
+    point (at the frame's pose) is static after all; the others stay masked."""
+    from aceslam.slam import Keyframe
+
+    system = AceSlam(SlamConfig(mode="offline"), descriptor_dim=8, device=torch.device("cpu"))
+    feats = _frame(0, np.random.default_rng(0))
+    pose = np.eye(4)
+    pose[:3, 3] = [0.5, -0.2, 1.0]
+    observed = feats.points_cam_N3 + torch.tensor([0.5, -0.2, 1.0])
+    predicted = observed.clone()
+    predicted[1::2] += torch.tensor([0.0, 0.0, 0.3])  # odd features: the map has them 30 cm away
+    system.head = lambda desc: predicted[torch.cdist(desc, feats.descriptors_ND).argmin(1)]
+    frame = Keyframe(feats, pose, 0.5)
+    static = torch.ones(len(feats), dtype=torch.bool)
+    static[:32] = False  # the first half flagged as moving
+    frame.static_N = static.clone()
+    system._unmask_mapped(frame)
+    expected = static.clone()
+    expected[0:32:2] = True  # flagged, but explained by the map
+    assert torch.equal(frame.static_N, expected)
+    assert frame.static_share == pytest.approx(48 / 64)
