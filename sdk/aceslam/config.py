@@ -182,11 +182,19 @@ class MappingConfig:
     # 1 torch thread, off → on: fr1/rpy 3.8 → 2.75 cm; whole Bonn crowd (450 frames) 83 → 65
     moving_map_check: bool = True
     # a frame whose static share (dense features not masked as moving) is below this does not
-    # become a keyframe (0 = off): a view filled by people teaches the map little but misplaced
-    # content. With the map check, offline keyframe ATE, SLAM seed 0 (seed 1), 1 thread: whole
-    # Bonn crowd 65 → 13.6 (13.6) cm (0.6: 20.1, 0.8: 15.0), its first 300 frames 12.7; whole
-    # fr1/rpy 4.1 → 3.1, 300 frames 2.9 (3.5); walking person 1.5 (scene seed 1: 1.7)
-    keyframe_min_static_share: float = 0.7
+    # become a keyframe (0 = off; the ``crowd`` preset: 0.7), unless the last keyframe is older
+    # than ``keyframe_max_wait_s``: a view filled by people teaches the map little but misplaced
+    # content, while a camera that keeps moving needs the map to grow. Offline keyframe ATE, SLAM
+    # seeds 0 / 1, 1 torch thread, off → 0.7 with a 1 s wait: whole Bonn crowd (450 frames, people
+    # fill half the view from frame ~300, the camera nearly still) 65 / – → 13.3 / 12.9 cm; but
+    # synthetic walking person, scene seed 2 (SLAM seeds 0 / 1) and 3, where it fills up to 52 /
+    # 37% of the view and the map stops growing: 1.3 / 1.6 / 1.7 → 3.4 / 6.4 / 3.4 (no wait: 8.0 /
+    # 4.9 / 26.9); scene seeds 1 and 4 (less of the view): 1.5 / 1.6 with it. So it is off by
+    # default. Thresholds 0.6 / 0.8 (no wait): Bonn 20 / 15.
+    # Waiting 0.5 s: Bonn 12.9 but scene seed 2 10.7; a wait gated by the estimated camera motion
+    # (10 cm / 15°): Bonn 63 (tracking jitters most where people fill the view)
+    keyframe_min_static_share: float = 0.0
+    keyframe_max_wait_s: float = 1.0
     # after the last frame: map steps over all keyframes at their poses, the learning rate decaying
     # linearly to final_lr_ratio of its value (AceSlam.finalize; 0 = none). Windowed cycles favour
     # new keyframes and the map forgets older ones; 4,000 steps (7-20 s on this CPU) refit them
@@ -211,6 +219,8 @@ class MappingConfig:
             raise ConfigError(f"final_steps must be >= 0 and final_lr_ratio in (0, 1], got {self.final_steps}, {self.final_lr_ratio}")
         if self.moving_threshold_m < 0 or self.moving_radius_m <= 0:
             raise ConfigError("moving_threshold_m must be >= 0 (0 = off) and moving_radius_m > 0")
+        if self.keyframe_max_wait_s < 0:
+            raise ConfigError(f"keyframe_max_wait_s must be >= 0 (0 = no limit), got {self.keyframe_max_wait_s}")
         if not 0.0 <= self.keyframe_min_static_share <= 1.0:
             raise ConfigError(f"keyframe_min_static_share is a share in [0, 1] (0 = off), got {self.keyframe_min_static_share}")
         if self.match_consistency_m < 0 or self.match_consistency_min < 0:

@@ -3,6 +3,7 @@
 * ``cpu-fast`` — the default on CPU: half-resolution features, small window, short cycles.
 * ``gpu`` — the default on CUDA: full-resolution features, larger batches and windows.
 * ``accurate`` — offline quality: full-resolution features, more map steps per frame.
+* ``crowd`` — ``cpu-fast`` that does not take views filled by moving people as keyframes (offline).
 """
 
 from __future__ import annotations
@@ -60,7 +61,15 @@ def accurate(mode: str = "offline") -> SlamConfig:
     )
 
 
-PRESETS: dict[str, Callable[..., SlamConfig]] = {"cpu-fast": cpu_fast, "gpu": gpu, "accurate": accurate}
+def crowd(mode: str = "offline") -> SlamConfig:
+    """``cpu-fast`` for scenes where people fill much of the view while the camera moves little
+    (offline; real time keeps the moving mask off): a frame mostly on moving content becomes a
+    keyframe only after a 1 s wait (``MappingConfig.keyframe_min_static_share``). Whole Bonn crowd
+    65 → 13 cm; costs up to 5 cm on synthetic scenes where a person fills half the view."""
+    return cpu_fast(mode).with_overrides(preset="crowd", mapping={"keyframe_min_static_share": 0.7})
+
+
+PRESETS: dict[str, Callable[..., SlamConfig]] = {"cpu-fast": cpu_fast, "gpu": gpu, "accurate": accurate, "crowd": crowd}
 
 
 def preset_config(name: str | None, device: str = "auto", mode: str | None = None) -> SlamConfig:

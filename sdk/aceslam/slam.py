@@ -207,9 +207,11 @@ class AceSlam:
         if r.success:
             self._mark_moving(frame, posed=True)
         share = frame.static_share
-        is_kf = usable and share >= mcfg.keyframe_min_static_share and (
-            (feats.timestamp - self._last_keyframe_t > mcfg.keyframe_interval_s)
-            or (r.inlier_ratio < mcfg.keyframe_min_inlier_ratio)
+        since = feats.timestamp - self._last_keyframe_t
+        # a view mostly on moving content waits (see MappingConfig.keyframe_min_static_share)
+        enough_static = share >= mcfg.keyframe_min_static_share or 0 < mcfg.keyframe_max_wait_s < since
+        is_kf = usable and enough_static and (
+            since > mcfg.keyframe_interval_s or r.inlier_ratio < mcfg.keyframe_min_inlier_ratio
         )
         if usable:
             self._failures = 0

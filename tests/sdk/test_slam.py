@@ -71,8 +71,5 @@ def test_moving_content_is_masked_out_of_the_map():
     # the person covers ~22% of the features of the frames it is in
     assert precision > max(0.4, 2 * on.mean()) and recall > 0.5, (precision, recall, on.mean())
     assert ate_rmse(gt, run.keyframe_trajectory).rmse_m < 0.05
-    # a view mostly on moving content does not become a keyframe, and the results say how much moved
-    least = SlamConfig().mapping.keyframe_min_static_share
-    assert all(kf.static_share >= least for kf in run.system.keyframes)
+    # the results say how much of each frame moved
     assert any(r.static_share < 1.0 for r in run.online)
-    assert not any(r.is_keyframe for r in run.online if r.static_share < least)

@@ -116,6 +116,7 @@ def _real_sample(system, frames, total):
         {"moving_radius_m": 0.0},
         {"keyframe_min_static_share": -0.1},
         {"keyframe_min_static_share": 1.5},
+        {"keyframe_max_wait_s": -1.0},
     ],
 )
 def test_bad_finalize_and_motion_model_settings_are_config_errors(bad):
@@ -181,3 +182,30 @@ def test_masked_features_the_map_explains_are_static_again():
     expected[0:32:2] = True  # flagged, but explained by the map
     assert torch.equal(frame.static_N, expected)
     assert frame.static_share == pytest.approx(48 / 64)
+
+
+def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
+    """With ``keyframe_min_static_share``, a frame whose static share is below it is no keyframe
+    until the last keyframe is older than ``keyframe_max_wait_s``; off (0), every frame past the
+    keyframe interval is one."""
+
+    def run(min_share):
+        cfg = SlamConfig(mode="offline").with_overrides(
+            mapping={"keyframe_min_static_share": min_share, "keyframe_max_wait_s": 0.5, "bootstrap_steps": 1}
+        )
+        system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
+        system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
+
+        def half_moving(frame, posed):  # frames 2-9: half of the features on moving content
+            if posed and 2 <= frame.features.index <= 9:
+                frame.static_N = torch.arange(len(frame.features)) % 2 == 0
+
+        system._mark_moving = half_moving
+        rng = np.random.default_rng(0)
+        return [system.insert(_frame(i, rng)) for i in range(12)]  # 0.2 s apart
+
+    off = run(0.0)
+    assert all(r.is_keyframe for r in off) and off[3].static_share == 0.5
+    on = run(0.7)
+    # frame 1 (0.2 s) is the last keyframe before the moving stretch; 0.5 s later frame 4 may be one
+    assert [r.index for r in on if r.is_keyframe] == [0, 1, 4, 7, 10, 11]
