@@ -176,16 +176,20 @@ class MappingConfig:
     moving_threshold_m: float = 0.15
     moving_radius_m: float = 0.2
     # masked dense features that the map already explains at the frame's pose (prediction within
-    # τ of the observed world point) are static after all. On fast, blurred rotations keypoints
-    # are mismatched and look moved (fr1/rpy: 8-19% of matches, as far apart with ground-truth
-    # poses); what the map explains did not move. Offline keyframe ATE, 300 frames, SLAM seed 0,
-    # 1 torch thread, off → on: fr1/rpy 3.8 → 2.75 cm; whole Bonn crowd (450 frames) 83 → 65
-    moving_map_check: bool = True
+    # τ of the observed world point) are static after all (on in the ``crowd`` preset). On fast,
+    # blurred rotations keypoints are mismatched and look moved (fr1/rpy: 8-19% of matches, as far
+    # apart with ground-truth poses); what the map explains did not move. Offline keyframe ATE,
+    # SLAM seed 0, 1 torch thread, off → on: fr1/rpy 300 frames 3.8 → 2.75 cm; whole Bonn crowd
+    # 83 → 65. Off by default: in the 3-seed benchmark (2 threads, 300 frames) it did not pay:
+    # fr1/rpy 3.6 → 3.8, Bonn 12.1 → 13.1 (seed 2: 11.8 → 15.1), synthetic within noise
+    # (benchmarks/results/slam_300_3seeds_mapcheck.json). The keyframe rule below needs it.
+    moving_map_check: bool = False
     # a frame whose static share (dense features not masked as moving) is below this does not
-    # become a keyframe (0 = off; the ``crowd`` preset: 0.7), unless the last keyframe is older
-    # than ``keyframe_max_wait_s``: a view filled by people teaches the map little but misplaced
-    # content, while a camera that keeps moving needs the map to grow. Offline keyframe ATE, SLAM
-    # seeds 0 / 1, 1 torch thread, off → 0.7 with a 1 s wait: whole Bonn crowd (450 frames, people
+    # become a keyframe (0 = off; the ``crowd`` preset: 0.7, with the map check) unless the last
+    # keyframe is older than ``keyframe_max_wait_s``: a view filled by people teaches the map little
+    # but misplaced content, while a camera that keeps moving needs the map to grow. Offline
+    # keyframe ATE, SLAM seeds 0 / 1, 1 torch thread, map check on, off → 0.7 with a 1 s wait:
+    # whole Bonn crowd (450 frames, people
     # fill half the view from frame ~300, the camera nearly still) 65 / – → 13.3 / 12.9 cm; but
     # synthetic walking person, scene seed 2 (SLAM seeds 0 / 1) and 3, where it fills up to 52 /
     # 37% of the view and the map stops growing: 1.3 / 1.6 / 1.7 → 3.4 / 6.4 / 3.4 (no wait: 8.0 /
