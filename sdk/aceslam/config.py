@@ -189,8 +189,8 @@ class MappingConfig:
     # keyframe is older than ``keyframe_max_wait_s``: a view filled by people teaches the map little
     # but misplaced content, while a camera that keeps moving needs the map to grow. Offline
     # keyframe ATE, SLAM seeds 0 / 1, 1 torch thread, map check on, off → 0.7 with a 1 s wait:
-    # whole Bonn crowd (450 frames, people
-    # fill half the view from frame ~300, the camera nearly still) 65 / – → 13.3 / 12.9 cm; but
+    # whole Bonn crowd (450 frames; people fill half the view from frame ~300 while the camera is
+    # nearly still) 65 / – → 13.3 / 12.9 cm; but
     # synthetic walking person, scene seed 2 (SLAM seeds 0 / 1) and 3, where it fills up to 52 /
     # 37% of the view and the map stops growing: 1.3 / 1.6 / 1.7 → 3.4 / 6.4 / 3.4 (no wait: 8.0 /
     # 4.9 / 26.9); scene seeds 1 and 4 (less of the view): 1.5 / 1.6 with it. So it is off by

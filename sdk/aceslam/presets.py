@@ -65,7 +65,7 @@ def crowd(mode: str = "offline") -> SlamConfig:
     """``cpu-fast`` for scenes where people fill much of the view while the camera moves little
     (offline; real time keeps the moving mask off): a frame mostly on moving content becomes a
     keyframe only after a 1 s wait (``MappingConfig.keyframe_min_static_share``). Whole Bonn crowd
-    65 → 13 cm; costs up to 5 cm on synthetic scenes where a person fills half the view."""
+    83 → 13 cm (offline keyframe ATE); costs up to 5 cm on synthetic scenes where a person fills half the view."""
     # the map check clears the mask's false alarms (mismatches on blurred frames), without which
     # the rule refuses static views (fr1/rpy 300 frames: 15 cm, 17 keyframes)
     return cpu_fast(mode).with_overrides(preset="crowd", mapping={"keyframe_min_static_share": 0.7, "moving_map_check": True})
