@@ -98,6 +98,7 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         "final_steps": run.extra["final_steps"],  # finalizing the map after the last frame
         "samples_trained": run.system.samples_seen,
         "mean_final_inlier_ratio": float(np.mean([r.inlier_ratio for _, r in run.final])) if run.final else None,
+        "moving_content": moving_content_summary(run),
         "preset": run.config.preset,
         "config": run.config.to_dict(),
         "device": run.device,
@@ -105,6 +106,23 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
     }
     atomic_write_bytes(out_dir / "summary.json", (json.dumps(data, indent=2) + "\n").encode())
     return RunSummary(data)
+
+
+def moving_content_summary(run: SlamRun) -> dict[str, Any]:
+    """How much of the processed frames lay on moving content (the moving mask; off in real time
+    on CPU, then every share is 1.0): the mean static share, and the share of frames whose static
+    share is below the ``crowd`` preset's keyframe threshold (``crowded_frames``). Not a reason
+    to switch presets by itself: offline, SLAM seed 0, whole Bonn crowd 0.16 (where ``crowd``
+    helps: 83 → 13 cm) against 0.30 on the synthetic walking-person scene seed 2 (where it costs)."""
+    from .presets import crowd
+
+    threshold = crowd().mapping.keyframe_min_static_share
+    shares = np.array([r.static_share for r in run.online], dtype=np.float64)
+    return {
+        "mean_static_share": float(shares.mean()) if len(shares) else None,
+        "crowded_threshold": threshold,
+        "crowded_frames": float(np.mean(shares < threshold)) if len(shares) else None,
+    }
 
 
 def _inlier_cloud(run: SlamRun) -> tuple[np.ndarray, np.ndarray]:

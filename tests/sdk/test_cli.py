@@ -46,6 +46,8 @@ def test_run_writes_every_output(small_tum, tmp_path, capsys):
     assert summary["map_bytes"] == (out / "map.acemap").stat().st_size
     assert summary["ate_rmse_m"] is not None and np.isfinite(summary["ate_rmse_m"])
     assert {"features", "relocalize", "map_step"} <= set(summary["ms"])
+    moving = summary["moving_content"]
+    assert 0.0 <= moving["crowded_frames"] <= 1.0 and 0.0 < moving["mean_static_share"] <= 1.0
     assert "ATE RMSE" in stdout
     lines = [l for l in (out / "online_trajectory.txt").read_text().splitlines() if not l.startswith("#")]
     assert len(lines) == 20 and all(len(l.split()) == 8 for l in lines)
