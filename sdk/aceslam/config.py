@@ -176,29 +176,41 @@ class MappingConfig:
     moving_threshold_m: float = 0.15
     moving_radius_m: float = 0.2
     # masked dense features that the map already explains at the frame's pose (prediction within
-    # τ of the observed world point) are static after all (on in the ``crowd`` preset). On fast,
-    # blurred rotations keypoints are mismatched and look moved (fr1/rpy: 8-19% of matches, as far
-    # apart with ground-truth poses); what the map explains did not move. Offline keyframe ATE,
-    # SLAM seed 0, 1 torch thread, off → on: fr1/rpy 300 frames 3.8 → 2.75 cm; whole Bonn crowd
-    # 83 → 65. Off by default: in the 3-seed benchmark (2 threads, 300 frames) it did not pay:
-    # fr1/rpy 3.6 → 3.8, Bonn 12.1 → 13.1 (seed 2: 11.8 → 15.1), synthetic within noise
-    # (benchmarks/results/slam_300_3seeds_mapcheck.json). The keyframe rule below needs it.
-    moving_map_check: bool = False
+    # τ of the observed world point) are static after all. On fast, blurred rotations keypoints are
+    # mismatched and look moved (fr1/rpy: 8-19% of matches, as far apart with ground-truth poses);
+    # what the map explains did not move. Offline keyframe ATE, SLAM seed 0, 1 torch thread, off →
+    # on: fr1/rpy 300 frames 3.8 → 2.75 cm; whole Bonn crowd 83 → 65. Alone it did not pay in the
+    # 3-seed benchmark (2 threads, 300 frames): fr1/rpy 3.6 → 3.8, Bonn 12.1 → 13.1
+    # (benchmarks/results/slam_300_3seeds_mapcheck.json); the keyframe rule below needs it (without
+    # it the rule refuses static fr1/rpy views: 15 cm, 17 keyframes).
+    moving_map_check: bool = True
     # a frame whose static share (dense features not masked as moving) is below this does not
-    # become a keyframe (0 = off; the ``crowd`` preset: 0.7, with the map check) unless the last
-    # keyframe is older than ``keyframe_max_wait_s``: a view filled by people teaches the map little
-    # but misplaced content, while a camera that keeps moving needs the map to grow. Offline
-    # keyframe ATE, SLAM seeds 0 / 1, 1 torch thread, map check on, off → 0.7 with a 1 s wait:
-    # whole Bonn crowd (450 frames; people fill half the view from frame ~300 while the camera is
-    # nearly still) 65 / – → 13.3 / 12.9 cm; but
-    # synthetic walking person, scene seed 2 (SLAM seeds 0 / 1) and 3, where it fills up to 52 /
-    # 37% of the view and the map stops growing: 1.3 / 1.6 / 1.7 → 3.4 / 6.4 / 3.4 (no wait: 8.0 /
-    # 4.9 / 26.9); scene seeds 1 and 4 (less of the view): 1.5 / 1.6 with it. So it is off by
-    # default. Thresholds 0.6 / 0.8 (no wait): Bonn 20 / 15.
-    # Waiting 0.5 s: Bonn 12.9 but scene seed 2 10.7; a wait gated by the estimated camera motion
-    # (10 cm / 15°): Bonn 63 (tracking jitters most where people fill the view)
-    keyframe_min_static_share: float = 0.0
+    # become a keyframe (0 = off) unless the last keyframe is older than ``keyframe_max_wait_s``
+    # or the camera was moving faster than ``keyframe_wait_max_speed_mps`` when the view filled: a
+    # view filled by people at a slow camera teaches the map little but misplaced content (and a
+    # map that learns people drags tracking along with them), while a camera that keeps moving
+    # needs the map to grow. The speed is measured once, when the share first drops (from poses of
+    # clear views: while people fill the view tracking may follow them, and the speed it reports
+    # is theirs), and held until the view has been clear for ``crowd_clear_s``.
+    # Offline keyframe ATE, 1 torch thread, SLAM seeds 0 / 1 (map check on in all):
+    #   whole Bonn crowd (450 frames; people fill half the view from frame ~240, camera ~10 cm/s):
+    #     no rule 65 / – (default before: 83 / 87), always waiting 13.3 / 12.9, speed-gated 13.3 / 12.9;
+    #   synthetic walking person (camera 25-40 cm/s; person up to 52 / 37% of the view), scene seed
+    #     2 (SLAM seeds 0 / 1) and 3: default before (no rule, map check off) 1.6 / 1.6 / 1.7,
+    #     always waiting 3.4 / 6.4 / 3.4, speed-gated 1.3 / 1.6 / 1.7;
+    #   fr1/rpy 300 frames, seed 0: default before 3.8, speed-gated 2.9.
+    # Rejected: thresholds 0.6 / 0.8 (no wait; Bonn 20 / 15); a 0.5 s wait (Bonn 12.9, scene seed 2
+    # 10.7); gating the wait by the speed measured at each frame (Bonn 61: drifting tracking looks
+    # like a fast camera, opens the gate and the map locks the drift in) or by the estimated motion
+    # since the last keyframe (10 cm / 15°: Bonn 63); letting low-λ frames bypass the rule (67);
+    # taking the refused views as keyframes that train but are no tracking reference (57: the
+    # map learning people is the harm). Further masks tried and not kept (same runs, rule off):
+    # points in space an earlier keyframe saw through (Bonn 73), no tracking matches while the
+    # view is crowded (77).
+    keyframe_min_static_share: float = 0.7
     keyframe_max_wait_s: float = 1.0
+    keyframe_wait_max_speed_mps: float = 0.2  # 0 = always wait (the ``crowd`` preset)
+    crowd_clear_s: float = 1.0
     # after the last frame: map steps over all keyframes at their poses, the learning rate decaying
     # linearly to final_lr_ratio of its value (AceSlam.finalize; 0 = none). Windowed cycles favour
     # new keyframes and the map forgets older ones; 4,000 steps (7-20 s on this CPU) refit them
@@ -225,6 +237,8 @@ class MappingConfig:
             raise ConfigError("moving_threshold_m must be >= 0 (0 = off) and moving_radius_m > 0")
         if self.keyframe_max_wait_s < 0:
             raise ConfigError(f"keyframe_max_wait_s must be >= 0 (0 = no limit), got {self.keyframe_max_wait_s}")
+        if self.keyframe_wait_max_speed_mps < 0 or self.crowd_clear_s < 0:
+            raise ConfigError("keyframe_wait_max_speed_mps (0 = always wait) and crowd_clear_s must be >= 0")
         if not 0.0 <= self.keyframe_min_static_share <= 1.0:
             raise ConfigError(f"keyframe_min_static_share is a share in [0, 1] (0 = off), got {self.keyframe_min_static_share}")
         if self.match_consistency_m < 0 or self.match_consistency_min < 0:

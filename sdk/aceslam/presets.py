@@ -3,7 +3,8 @@
 * ``cpu-fast`` — the default on CPU: half-resolution features, small window, short cycles.
 * ``gpu`` — the default on CUDA: full-resolution features, larger batches and windows.
 * ``accurate`` — offline quality: full-resolution features, more map steps per frame.
-* ``crowd`` — ``cpu-fast`` that does not take views filled by moving people as keyframes (offline).
+* ``crowd`` — ``cpu-fast`` that waits before taking views filled by moving content as keyframes even
+  when the camera moves fast (offline).
 """
 
 from __future__ import annotations
@@ -62,13 +63,14 @@ def accurate(mode: str = "offline") -> SlamConfig:
 
 
 def crowd(mode: str = "offline") -> SlamConfig:
-    """``cpu-fast`` for scenes where people fill much of the view while the camera moves little
-    (offline; real time keeps the moving mask off): a frame mostly on moving content becomes a
-    keyframe only after a 1 s wait (``MappingConfig.keyframe_min_static_share``). Whole Bonn crowd
-    83 → 13 cm (offline keyframe ATE); costs up to 5 cm on synthetic scenes where a person fills half the view."""
-    # the map check clears the mask's false alarms (mismatches on blurred frames), without which
-    # the rule refuses static views (fr1/rpy 300 frames: 15 cm, 17 keyframes)
-    return cpu_fast(mode).with_overrides(preset="crowd", mapping={"keyframe_min_static_share": 0.7, "moving_map_check": True})
+    """``cpu-fast`` for people-filled sessions whatever the camera does (offline; real time keeps
+    the moving mask off): a frame mostly on moving content becomes a keyframe only after a 1 s wait,
+    even when the camera was moving fast as the view filled (the default waits only for a slow
+    camera: ``MappingConfig.keyframe_wait_max_speed_mps``)."""
+    # measured (offline keyframe ATE, SLAM seeds 0 / 1): whole Bonn crowd the same as the default
+    # (13.3 / 12.9 cm: its camera is slow); synthetic walking person at a 25-40 cm/s camera, scene
+    # seed 2: 3.4 / 6.4 against the default's 1.3 / 1.6
+    return cpu_fast(mode).with_overrides(preset="crowd", mapping={"keyframe_wait_max_speed_mps": 0.0})
 
 
 PRESETS: dict[str, Callable[..., SlamConfig]] = {"cpu-fast": cpu_fast, "gpu": gpu, "accurate": accurate, "crowd": crowd}

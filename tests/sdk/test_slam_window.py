@@ -117,6 +117,8 @@ def _real_sample(system, frames, total):
         {"keyframe_min_static_share": -0.1},
         {"keyframe_min_static_share": 1.5},
         {"keyframe_max_wait_s": -1.0},
+        {"keyframe_wait_max_speed_mps": -0.1},
+        {"crowd_clear_s": -1.0},
     ],
 )
 def test_bad_finalize_and_motion_model_settings_are_config_errors(bad):
@@ -209,3 +211,36 @@ def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
     on = run(0.7)
     # frame 1 (0.2 s) is the last keyframe before the moving stretch; 0.5 s later frame 4 may be one
     assert [r.index for r in on if r.is_keyframe] == [0, 1, 4, 7, 10, 11]
+
+
+def test_a_view_filled_with_moving_content_waits_only_when_the_camera_was_slow():
+    """With ``keyframe_wait_max_speed_mps``, the wait applies only when the camera moved slower
+    than that (measured when the view filled, from the clear frames before): a camera that is
+    exploring keeps adding keyframes; a slow one waits as without it."""
+
+    def run(step_m):
+        cfg = SlamConfig(mode="offline").with_overrides(
+            mapping={
+                "keyframe_min_static_share": 0.7,
+                "keyframe_max_wait_s": 0.5,
+                "keyframe_wait_max_speed_mps": 0.2,
+                "bootstrap_steps": 1,
+            }
+        )
+        system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
+        step = np.eye(4)
+        step[0, 3] = step_m  # per 0.2 s frame
+        system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
+
+        def half_moving(frame, posed):  # frames 7-14: half of the features on moving content
+            if posed and 7 <= frame.features.index <= 14:
+                frame.static_N = torch.arange(len(frame.features)) % 2 == 0
+
+        system._mark_moving = half_moving
+        rng = np.random.default_rng(0)
+        return [system.insert(_frame(i, rng)) for i in range(17)]
+
+    fast = run(0.08)  # 0.4 m/s: every frame stays a keyframe
+    assert all(r.is_keyframe for r in fast)
+    slow = run(0.01)  # 0.05 m/s: frame 6 is the last keyframe before the stretch, then 0.5 s waits
+    assert [r.index for r in slow if r.is_keyframe] == [0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 16]
