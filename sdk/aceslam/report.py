@@ -10,6 +10,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .config import MappingConfig
 from .errors import InputError
 from .evaluation import ate_rmse
 from .outputs import atomic_write_bytes, plot_trajectory_png, write_ply
@@ -111,12 +112,9 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
 def moving_content_summary(run: SlamRun) -> dict[str, Any]:
     """How much of the processed frames lay on moving content (the moving mask; off in real time
     on CPU, then every share is 1.0): the mean static share, and the share of frames whose static
-    share is below the ``crowd`` preset's keyframe threshold (``crowded_frames``). Not a reason
-    to switch presets by itself: offline, SLAM seed 0, whole Bonn crowd 0.16 (where ``crowd``
-    helps: 83 → 13 cm) against 0.30 on the synthetic walking-person scene seed 2 (where it costs)."""
-    from .presets import crowd
-
-    threshold = crowd().mapping.keyframe_min_static_share
+    share is below the default keyframe rule's threshold (``crowded_frames``: how often moving content
+    filled the view, not whether that hurt)."""
+    threshold = MappingConfig().keyframe_min_static_share  # fixed: comparable across configs
     shares = np.array([r.static_share for r in run.online], dtype=np.float64)
     return {
         "mean_static_share": float(shares.mean()) if len(shares) else None,

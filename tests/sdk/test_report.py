@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from aceslam.presets import crowd
+from aceslam.config import MappingConfig
 from aceslam.report import moving_content_summary
 from aceslam.slam import FrameResult
 
@@ -16,8 +16,8 @@ def _run(shares: list[float]) -> SimpleNamespace:
     return SimpleNamespace(online=online)
 
 
-def test_moving_content_summary_counts_frames_below_the_crowd_threshold() -> None:
-    threshold = crowd().mapping.keyframe_min_static_share
+def test_moving_content_summary_counts_frames_below_the_keyframe_rule_threshold() -> None:
+    threshold = MappingConfig().keyframe_min_static_share
     shares = [1.0, 0.9, threshold - 0.01, 0.3, threshold]  # the threshold itself is not crowded
     m = moving_content_summary(_run(shares))
     assert m["crowded_threshold"] == threshold

@@ -193,7 +193,12 @@ def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
 
     def run(min_share):
         cfg = SlamConfig(mode="offline").with_overrides(
-            mapping={"keyframe_min_static_share": min_share, "keyframe_max_wait_s": 0.5, "bootstrap_steps": 1}
+            mapping={
+                "keyframe_min_static_share": min_share,
+                "keyframe_max_wait_s": 0.5,
+                "keyframe_wait_max_speed_mps": 0.0,  # always wait (the speed gate: the next test)
+                "bootstrap_steps": 1,
+            }
         )
         system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
         system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
@@ -216,9 +221,10 @@ def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
 def test_a_view_filled_with_moving_content_waits_only_when_the_camera_was_slow():
     """With ``keyframe_wait_max_speed_mps``, the wait applies only when the camera moved slower
     than that (measured when the view filled, from the clear frames before): a camera that is
-    exploring keeps adding keyframes; a slow one waits as without it."""
+    exploring keeps adding keyframes; a slow one waits as without it. A stretch that starts before
+    the speed can be measured does not wait until it can."""
 
-    def run(step_m):
+    def run(step_m, first, last):
         cfg = SlamConfig(mode="offline").with_overrides(
             mapping={
                 "keyframe_min_static_share": 0.7,
@@ -232,15 +238,16 @@ def test_a_view_filled_with_moving_content_waits_only_when_the_camera_was_slow()
         step[0, 3] = step_m  # per 0.2 s frame
         system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
 
-        def half_moving(frame, posed):  # frames 7-14: half of the features on moving content
-            if posed and 7 <= frame.features.index <= 14:
+        def half_moving(frame, posed):  # frames first..last: half of the features on moving content
+            if posed and first <= frame.features.index <= last:
                 frame.static_N = torch.arange(len(frame.features)) % 2 == 0
 
         system._mark_moving = half_moving
         rng = np.random.default_rng(0)
-        return [system.insert(_frame(i, rng)) for i in range(17)]
+        return [r.index for r in (system.insert(_frame(i, rng)) for i in range(17)) if r.is_keyframe]
 
-    fast = run(0.08)  # 0.4 m/s: every frame stays a keyframe
-    assert all(r.is_keyframe for r in fast)
-    slow = run(0.01)  # 0.05 m/s: frame 6 is the last keyframe before the stretch, then 0.5 s waits
-    assert [r.index for r in slow if r.is_keyframe] == [0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 16]
+    assert run(0.08, 7, 14) == list(range(17))  # 0.4 m/s: every frame stays a keyframe
+    # 0.05 m/s: frame 6 is the last keyframe before the stretch, then 0.5 s waits
+    assert run(0.01, 7, 14) == [0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 16]
+    # a stretch from frame 2 (0.4 s in): no wait until 0.3 s of speed history (frame 5), then waits
+    assert run(0.01, 2, 9) == [0, 1, 2, 3, 4, 7, 10, 11, 12, 13, 14, 15, 16]
