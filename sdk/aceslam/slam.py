@@ -251,6 +251,7 @@ class AceSlam:
         return self._crowd_speed > mcfg.keyframe_wait_max_speed_mps
 
     def _remember_position(self, timestamp: float, world_from_cam: np.ndarray) -> None:
+        """Keep the last 2 s of usable positions (for ``_camera_speed``)."""
         self._track_t.append(timestamp)
         self._track_p.append(world_from_cam[:3, 3].copy())
         while self._track_t and self._track_t[0] < timestamp - 2.0:
@@ -258,9 +259,9 @@ class AceSlam:
             self._track_p.pop(0)
 
     def _camera_speed(self, timestamp: float) -> float | None:
-        """Camera speed (m/s) over the last second (or the history there is, at least 0.3 s):
-        median position of the usable frames of the last 1/3 s against that of the third of a
-        second before (medians: tracking jitters frame to frame). None with too little history."""
+        """Camera speed (m/s) over the last second (or the history there is, at least 0.3 s): the
+        median position of the usable frames of the last 1/3 s against that of the 1/3 s window
+        that far earlier (medians: tracking jitters frame to frame). None with too little history."""
         t = np.asarray(self._track_t)
         if len(t) == 0:
             return None
