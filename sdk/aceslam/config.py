@@ -194,7 +194,8 @@ class MappingConfig:
     # is theirs), and held until the view has been clear for ``crowd_clear_s``.
     # Offline keyframe ATE, 1 torch thread, SLAM seeds 0 / 1 (map check on in all):
     #   whole Bonn crowd (450 frames; people fill half the view from frame ~240, camera ~10 cm/s):
-    #     no rule 65 / – (default before, seed 0: 83, 87 in a rerun), always waiting 13.3 / 12.9, speed-gated 13.3 / 12.9;
+    #     no rule 65 / – (default before, seed 0: 83, 87 in a rerun), always waiting 13.3 / 12.9,
+    #     speed-gated 13.3 / 12.9;
     #   synthetic walking person (camera 25-40 cm/s; person up to 52 / 37% of the view), scene seed
     #     2 (SLAM seeds 0 / 1) and 3: default before (no rule, map check off) 1.6 / 1.6 / 1.7,
     #     always waiting 3.4 / 6.4 / 3.4, speed-gated 1.3 / 1.6 / 1.7;
