@@ -14,6 +14,8 @@ All tensors are on the SLAM device; poses are ``world_from_cam`` (4, 4) float64 
 
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 import torch
 
@@ -71,3 +73,63 @@ def static_features(
         n_static = (torch.cdist(points_cam_N3[near], keypoints_cam_K3[static_K]) < radius_m).sum(1)
         static_N[near] = n_moving[near] < n_static
     return static_N
+
+
+class CrowdGate:
+    """Whether a view filled with moving content may still become a keyframe because the camera
+    was moving fast when the view filled (see ``MappingConfig.keyframe_wait_max_speed_mps``).
+
+    Feed every usable frame to :meth:`update` (its share first, to decide on it) and then to
+    :meth:`remember`. The speed is measured once per stretch of crowded views, at its start, from
+    the positions before (once people fill the view, tracking may follow them and report their
+    speed), and held until the view has been clear for ``clear_s``. A stretch that starts with
+    too little history (a map too young to protect) counts as fast until the speed can be measured.
+    """
+
+    HISTORY_S = 2.0
+    WINDOW_S = 1 / 3  # positions are medians over this window (tracking jitters frame to frame)
+
+    def __init__(self, min_share: float, max_speed_mps: float, clear_s: float) -> None:
+        self.min_share, self.max_speed_mps, self.clear_s = min_share, max_speed_mps, clear_s
+        self._history: deque[tuple[float, np.ndarray]] = deque()  # (timestamp, position) of usable frames
+        self._speed: float | None = None  # camera speed when the current stretch began
+        self._unknown = False  # the current stretch began before the speed could be measured
+        self._clear_since = np.inf  # when the view last became clear during a stretch
+
+    def update(self, timestamp: float, share: float) -> bool:
+        """True when the frame at ``timestamp`` with static ``share`` need not wait."""
+        if share < self.min_share:
+            if self._speed is None:
+                self._speed = self.camera_speed(timestamp)
+                self._unknown = self._speed is None
+            self._clear_since = np.inf
+        elif self._speed is not None or self._unknown:
+            self._clear_since = min(self._clear_since, timestamp)
+            if timestamp - self._clear_since >= self.clear_s:
+                self._speed, self._unknown = None, False
+        if self._speed is None:
+            return self._unknown
+        return self._speed > self.max_speed_mps
+
+    def remember(self, timestamp: float, world_from_cam: np.ndarray) -> None:
+        """Record a usable frame's position (keeps the last ``HISTORY_S``)."""
+        self._history.append((timestamp, world_from_cam[:3, 3].copy()))
+        while self._history[0][0] < timestamp - self.HISTORY_S:
+            self._history.popleft()
+
+    def camera_speed(self, timestamp: float) -> float | None:
+        """Camera speed (m/s) over the last second (or the history there is, at least 0.3 s): the
+        median position of the last ``WINDOW_S`` against that of the window that far earlier.
+        None with too little history."""
+        if not self._history:
+            return None
+        t = np.array([h[0] for h in self._history])
+        span = min(1.0, timestamp - self.WINDOW_S - t[0])
+        if span < 0.3:
+            return None
+        p = np.stack([h[1] for h in self._history])
+        now = p[t >= timestamp - self.WINDOW_S]
+        then = p[(t >= timestamp - span - self.WINDOW_S) & (t < timestamp - span)]
+        if len(now) == 0 or len(then) == 0:
+            return None
+        return float(np.linalg.norm(np.median(now, 0) - np.median(then, 0))) / span

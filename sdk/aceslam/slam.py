@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from .config import SlamConfig
-from .dynamics import inherited_flags, moved_keypoints, static_features
+from .dynamics import CrowdGate, inherited_flags, moved_keypoints, static_features
 from .features import FrameFeatures
 from .geometry import extrapolate_pose
 from .heads import SceneHead, build_head
@@ -90,11 +90,8 @@ class AceSlam:
         self._last_keyframe_t = -np.inf
         self._failures = 0  # consecutive frames that failed to relocalize
         self._previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
-        self._track_t: list[float] = []  # timestamps and positions of recent usable frames (speed)
-        self._track_p: list[np.ndarray] = []
-        self._crowd_speed: float | None = None  # camera speed when the view last filled with moving content
-        self._crowd_clear_t = -np.inf  # since when the view has been clear again
-        self._crowd_unknown = False  # a stretch began before the speed could be measured
+        mcfg = config.mapping
+        self._crowd = CrowdGate(mcfg.keyframe_min_static_share, mcfg.keyframe_wait_max_speed_mps, mcfg.crowd_clear_s)
         # a window selected and relocalized by another thread (prepare_window), own random streams
         self._prepared: tuple[list[Keyframe], list[bool], list[RelocResult]] | None = None
         self._prepared_lock = threading.Lock()
@@ -216,64 +213,18 @@ class AceSlam:
         # a view mostly on moving content waits (see MappingConfig.keyframe_min_static_share)
         enough_static = share >= mcfg.keyframe_min_static_share or 0 < mcfg.keyframe_max_wait_s < since
         if mcfg.keyframe_wait_max_speed_mps > 0 and usable:
-            fast = self._crowd_episode(feats.timestamp, share)
-            enough_static = enough_static or fast
+            enough_static = self._crowd.update(feats.timestamp, share) or enough_static
         is_kf = usable and enough_static and (
             since > mcfg.keyframe_interval_s or r.inlier_ratio < mcfg.keyframe_min_inlier_ratio
         )
         if usable:
             self._failures = 0
             self._previous, self.latest = self.latest, frame
-            self._remember_position(feats.timestamp, pose)
+            self._crowd.remember(feats.timestamp, pose)
         if is_kf:
             self.keyframes.append(frame)
             self._last_keyframe_t = feats.timestamp
         return FrameResult(feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, is_kf, share)
-
-    def _crowd_episode(self, timestamp: float, share: float) -> bool:
-        """Whether the camera was moving fast (or its speed is not known yet) when the current
-        stretch of views filled with moving content began. The speed is measured once, at its
-        start, from poses taken while the view was clear (tracking may follow the people once they
-        fill the view), and held until the view has been clear for ``crowd_clear_s``. Too little
-        history at the start of a sequence (a map too young to protect): measured on the next frames."""
-        mcfg = self.config.mapping
-        if share < mcfg.keyframe_min_static_share:
-            if self._crowd_speed is None:
-                self._crowd_speed = self._camera_speed(timestamp)
-                self._crowd_unknown = self._crowd_speed is None
-            self._crowd_clear_t = np.inf
-        elif self._crowd_speed is not None or self._crowd_unknown:
-            self._crowd_clear_t = min(self._crowd_clear_t, timestamp)
-            if timestamp - self._crowd_clear_t >= mcfg.crowd_clear_s:
-                self._crowd_speed, self._crowd_unknown = None, False
-        if self._crowd_speed is None:
-            return self._crowd_unknown
-        return self._crowd_speed > mcfg.keyframe_wait_max_speed_mps
-
-    def _remember_position(self, timestamp: float, world_from_cam: np.ndarray) -> None:
-        """Keep the last 2 s of usable positions (for ``_camera_speed``)."""
-        self._track_t.append(timestamp)
-        self._track_p.append(world_from_cam[:3, 3].copy())
-        while self._track_t and self._track_t[0] < timestamp - 2.0:
-            self._track_t.pop(0)
-            self._track_p.pop(0)
-
-    def _camera_speed(self, timestamp: float) -> float | None:
-        """Camera speed (m/s) over the last second (or the history there is, at least 0.3 s): the
-        median position of the usable frames of the last 1/3 s against that of the 1/3 s window
-        that far earlier (medians: tracking jitters frame to frame). None with too little history."""
-        t = np.asarray(self._track_t)
-        if len(t) == 0:
-            return None
-        span = min(1.0, timestamp - 1 / 3 - t[0])
-        if span < 0.3:
-            return None
-        p = np.asarray(self._track_p)
-        now = p[t >= timestamp - 1 / 3]
-        then = p[(t >= timestamp - span - 1 / 3) & (t < timestamp - span)]
-        if len(now) == 0 or len(then) == 0:
-            return None
-        return float(np.linalg.norm(np.median(now, 0) - np.median(then, 0))) / span
 
     def _mark_moving(self, frame: Keyframe, posed: bool) -> None:
         """Flag ``frame``'s moving content (when on and it has tracking keypoints matched to its

@@ -48,3 +48,19 @@ def test_static_mask_covers_the_mover_and_stops_at_its_depth_edge():
     crowd = torch.tensor([[0.0, 0.0, 4.0]] * 3 + [[0.02, 0.0, 4.0]])
     assert static_features(wall, crowd, torch.tensor([False, False, False, True]), torch.ones(4, dtype=torch.bool), 0.2).all()
     assert static_features(dense, kps, torch.zeros(4, dtype=torch.bool), matched, 0.2) is None
+
+
+def test_crowd_gate_measures_the_camera_speed_from_median_positions():
+    from aceslam.dynamics import CrowdGate
+
+    gate = CrowdGate(min_share=0.7, max_speed_mps=0.2, clear_s=1.0)
+    assert gate.camera_speed(0.0) is None  # no history
+    rng = np.random.default_rng(0)
+    for i in range(60):  # 2 s at 30 Hz, 0.3 m/s along x, 2 cm of jitter
+        pose = np.eye(4)
+        pose[:3, 3] = [0.3 * i / 30, 0.0, 0.0] + rng.normal(0, 0.02, 3)
+        gate.remember(i / 30, pose)
+        if i == 5:
+            assert gate.camera_speed(6 / 30) is None  # 0.2 s of history: too little
+    assert abs(gate.camera_speed(2.0) - 0.3) < 0.05
+    assert gate.update(2.0, share=0.5)  # fast when the view filled: no wait
