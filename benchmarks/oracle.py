@@ -48,8 +48,8 @@ class GroundTruthPosesSlam(AceSlam):
                 frame.world_from_cam = self._pose_at(feats.timestamp)
         return result
 
-    def relocalize(self, feats, prior_world_from_cam=None, generator=None):
-        r = super().relocalize(feats, prior_world_from_cam, generator)
+    def relocalize(self, feats, prior_world_from_cam=None, generator=None, **kwargs):
+        r = super().relocalize(feats, prior_world_from_cam, generator, **kwargs)
         if self._in_cycle:  # keep the pose, refresh λ
             return dataclasses.replace(r, world_from_cam=prior_world_from_cam.copy(), success=True)
         return r
@@ -83,6 +83,8 @@ def run_oracle(seq, cfg) -> float:
         system.insert(extractor.extract(seq.frame(i), seq.intrinsics))
         for _ in range(cfg.mapping.offline_cycles_per_frame):
             system.cycle()
+    if cfg.mapping.final_steps > 0:  # as run_slam does
+        system.finalize()
     return ate_rmse(seq.ground_truth, keyframe_trajectory(system.final_keyframe_results())).rmse_m
 
 
@@ -91,6 +93,7 @@ def main() -> None:
     ap.add_argument("--sequence", default="tum_fr1_rpy")
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--oracle-only", action="store_true", help="skip the tracked run")
     args = ap.parse_args()
     if args.sequence == "synthetic-static":
         seq = SyntheticSequence(preset("demo", num_frames=args.max_frames or 300, seed=7))
@@ -100,7 +103,7 @@ def main() -> None:
         sys.exit(f"no sequence {args.sequence!r} (synthetic-static or a folder of {SHARED})")
     cfg = preset_config(None, mode="offline").with_overrides(seed=args.seed)
     oracle = run_oracle(seq, cfg)
-    tracked = ate_rmse(seq.ground_truth, run_slam(seq, cfg).keyframe_trajectory).rmse_m
+    tracked = float("nan") if args.oracle_only else ate_rmse(seq.ground_truth, run_slam(seq, cfg).keyframe_trajectory).rmse_m
     print(f"| sequence | frames | oracle ATE (m) | tracked ATE (m) |\n|---|---|---|---|\n| {args.sequence} | {len(seq)} | {oracle:.3f} | {tracked:.3f} |")
 
 

@@ -85,6 +85,18 @@ class RansacConfig:
     # ray less than across it, as the frame's own inliers say depth noise grows with distance
     # (ransac._ray_weights; 0 = off, plain Kabsch)
     ray_iterations: int = 3
+    # ... and count the depth term of that noise model this many times (1 = as fitted). A depth
+    # sensor's error at range is mostly a fixed pattern over the image, which a 3D-3D fit reads
+    # as rotation; the fit only sees its scatter. Bonn (structured light, walls ~3 m): the same
+    # point's depth, moved between frames 1 s apart by the ground truth, disagrees by -3 to +6 cm
+    # depending on the image column, and 3D-3D relative rotations come out 1.19x the ground
+    # truth's (PnP on the same matches: 1.01x; weighting depth 0.01x: 1.02x); our tracked yaw was
+    # 1.15x. Offline keyframe ATE, 300 frames, SLAM seeds 0 / 1, 1 torch thread, 1 → 30: Bonn
+    # 12.6 / 12.5 → 8.1 / 9.0 cm; fr1/rpy 2.9 / 3.5 → 3.7 / 3.5; synthetic with unbiased depth
+    # noise (5 mm at 1 m, growing as d²) 2.1 → 2.2 (exact depth: weights 1, unchanged). All
+    # weights times 0.1 or 0.03 instead: Bonn 9.3 / 8.6 and 9.3 / 8.0, fr1/rpy 4.2 / 3.6 and
+    # 3.7 / 4.7, noisy synthetic (0.03) 3.0
+    ray_noise_inflation: float = 30.0
 
     def __post_init__(self) -> None:
         if (
@@ -94,6 +106,7 @@ class RansacConfig:
             or self.refine_threshold_m < 0
             or self.refine_iterations < 0
             or self.ray_iterations < 0
+            or not self.ray_noise_inflation > 0
         ):
             raise ConfigError(f"invalid RANSAC config: {self}")
 

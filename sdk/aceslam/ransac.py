@@ -119,6 +119,7 @@ def _refined(
     if config.ray_iterations > 0 and int(mask.sum()) >= 6:
         w = _ray_weights(pose, cam_N3, world_N3, mask, n_map)[mask]
         if float(w.min()) < 0.99:  # all ≈ 1 (exact depth): Kabsch already solved this
+            w = _inflated(w, config.ray_noise_inflation)
             pose = ray_weighted_refine(pose, cam_N3[mask], world_N3[mask], w, config.ray_iterations)
             mask = _inliers(pose, cam_N3, world_N3, refine2)
     if refine2 != thr2:
@@ -135,6 +136,15 @@ def _refined(
         and bool(np.isfinite(pose_np).all())
     )
     return RelocResult(ok, pose_np, ratio, count, n_map), count_all / total
+
+
+def _inflated(w_N: torch.Tensor, inflation: float) -> torch.Tensor:
+    """Weights ``σ_across² / (σ_across² + c·k²d⁴)`` from the fitted ``σ_across² / (σ_across² + k²d⁴)``:
+    the depth term counted ``c`` = ``inflation`` times (its error is a fixed pattern, not only
+    the scatter the fit sees)."""
+    if inflation == 1.0:
+        return w_N
+    return (1.0 / (1.0 + inflation * (1.0 / w_N - 1.0))).clamp_min(1e-3)
 
 
 def _ray_weights(pose: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, mask: torch.Tensor, n_map: int) -> torch.Tensor:

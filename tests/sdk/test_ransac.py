@@ -131,3 +131,35 @@ def test_ransac_with_ray_refinement_still_recovers_the_pose():
         r = ransac_pose(cam, world, RansacConfig(ray_iterations=iters), torch.Generator().manual_seed(5))
         d = invert_pose(T) @ r.world_from_cam
         assert r.success and np.linalg.norm(d[:3, 3]) < 0.02 and rotation_angle_deg(d[:3, :3]) < 1.0
+
+
+def test_inflated_depth_noise_resists_a_fixed_depth_error_pattern():
+    """A far wall (3–5 m) whose depth carries, besides d²-growing scatter, an error that grows
+    across the image (here +4 cm from the left edge to the right: the wall looks turned, as
+    Bonn's structured-light depth does). Plain Kabsch and the fitted weights read it as a
+    rotation; counting the depth term 30x (the default) keeps the rotation to the pixels'."""
+    g = torch.Generator().manual_seed(3)
+    n = 800
+    d = 3.0 + 2.0 * torch.rand(n, generator=g)
+    xy = (torch.rand(n, 2, generator=g) - 0.5) * torch.tensor([1.2, 0.9])  # ~60° × 48° field of view
+    dirs = torch.nn.functional.normalize(torch.cat([xy, torch.ones(n, 1)], 1), dim=1)
+    world_cam = dirs * d[:, None]  # exact points, camera frame
+    T = make_pose(quat_xyzw_to_matrix(np.array([0.02, -0.1, 0.01, 1.0])), [0.3, -0.1, 0.2])
+    Tt = torch.tensor(T, dtype=torch.float32)
+    world = world_cam @ Tt[:3, :3].T + Tt[:3, 3] + 0.01 * torch.randn(n, 3, generator=g)
+    bias = 0.04 * (xy[:, 0] / 1.2)  # fixed pattern: -2 cm at the left edge, +2 cm at the right
+    scatter = 0.002 * d**2 * torch.randn(n, generator=g)
+    cam = world_cam + dirs * (bias + scatter)[:, None]
+    errs = {}
+    for c in (1.0, 30.0):
+        r = ransac_pose(cam, world, RansacConfig(ray_noise_inflation=c), torch.Generator().manual_seed(3), prior_world_from_cam=T)
+        assert r.success
+        errs[c] = rotation_angle_deg((invert_pose(T) @ r.world_from_cam)[:3, :3])
+    assert RansacConfig().ray_noise_inflation == 30.0
+    assert errs[30.0] < 0.5 * errs[1.0], errs
+
+    import pytest
+    from aceslam.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        RansacConfig(ray_noise_inflation=0.0)
