@@ -90,12 +90,14 @@ class RansacConfig:
     # as rotation; the fit only sees its scatter. Bonn (structured light, walls ~3 m): the same
     # point's depth, moved between frames 1 s apart by the ground truth, disagrees by -3 to +6 cm
     # depending on the image column, and 3D-3D relative rotations come out 1.19x the ground
-    # truth's (PnP on the same matches: 1.01x; weighting depth 0.01x: 1.02x); our tracked yaw was
-    # 1.15x. Offline keyframe ATE, 300 frames, SLAM seeds 0 / 1, 1 torch thread, 1 → 30: Bonn
-    # 12.6 / 12.5 → 8.1 / 9.0 cm; fr1/rpy 2.9 / 3.5 → 3.7 / 3.5; synthetic with unbiased depth
-    # noise (5 mm at 1 m, growing as d²) 2.1 → 2.2 (exact depth: weights 1, unchanged). All
-    # weights times 0.1 or 0.03 instead: Bonn 9.3 / 8.6 and 9.3 / 8.0, fr1/rpy 4.2 / 3.6 and
-    # 3.7 / 4.7, noisy synthetic (0.03) 3.0
+    # truth's (PnP on the same matches: 1.00x; weighting depth 0.01x: 1.02x; see
+    # benchmarks/depth_rotation_check.py); our tracked yaw was 1.15x. Offline keyframe ATE, 300
+    # frames, SLAM seeds 0 / 1, 1 torch thread, 1 → 30: Bonn 12.6 / 12.5 → 8.1 / 9.0 cm (10: 8.8 /
+    # 9.3); fr1/rpy 2.9 / 3.5 → 3.7 / 3.5 (10: 3.6 / 3.8); synthetic with unbiased depth noise (5 mm
+    # at 1 m, growing as d²) 2.1 → 2.2 (exact depth: weights ≈ 1, the step mostly skipped). 3
+    # seeds, 2 threads: Bonn 12.6 → 8.7, fr1/rpy 3.6 → 4.2. All weights times 0.1 or 0.03
+    # instead: Bonn 9.3 / 8.6 and 9.3 / 8.0, fr1/rpy 4.2 / 3.6 and 3.7 / 4.7, noisy synthetic
+    # (0.03) 3.0. Real time (back to back, 3 seeds): within its spread
     ray_noise_inflation: float = 30.0
 
     def __post_init__(self) -> None:
