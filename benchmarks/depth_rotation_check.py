@@ -25,6 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gt_frame_check import relative_motion  # noqa: E402  (PnP-RANSAC of a frame pair)
 
+from aceslam.errors import AceSlamError  # noqa: E402
 from aceslam.geometry import invert_pose, kabsch_batched, ray_weighted_refine, rotation_angle_deg  # noqa: E402
 from aceslam.tum import TumSequence  # noqa: E402
 
@@ -62,7 +63,10 @@ def main() -> None:
     ap.add_argument("--gap", type=int, default=30)
     ap.add_argument("--max-frames", type=int, default=240)
     args = ap.parse_args()
-    seq = TumSequence(args.tum, max_frames=args.max_frames)
+    try:
+        seq = TumSequence(args.tum, max_frames=args.max_frames)
+    except AceSlamError as e:  # missing folder, no depth, bad camera.txt: one line, no traceback
+        sys.exit(f"error: {e}")
     gt, K = seq.ground_truth, seq.intrinsics
     if gt is None:
         sys.exit("this check needs groundtruth.txt")

@@ -67,8 +67,8 @@ def crowd(mode: str = "offline") -> SlamConfig:
     the moving mask off): a frame mostly on moving content becomes a keyframe only after a 1 s wait,
     even when the camera was moving fast as the view filled (the default waits only for a slow
     camera: ``MappingConfig.keyframe_wait_max_speed_mps``)."""
-    # measured (offline keyframe ATE, SLAM seeds 0 / 1): whole Bonn crowd the same as the default
-    # (13.3 / 12.9 cm: its camera is slow); synthetic walking person at a 25-40 cm/s camera, scene
+    # measured (offline keyframe ATE, SLAM seeds 0 / 1, before ransac.ray_noise_inflation): whole
+    # Bonn crowd the same as the default (13.3 / 12.9 cm: its camera is slow); synthetic walking person at a 25-40 cm/s camera, scene
     # seed 2: 3.4 / 6.4 against the default's 1.3 / 1.6
     return cpu_fast(mode).with_overrides(preset="crowd", mapping={"keyframe_wait_max_speed_mps": 0.0})
 
