@@ -27,7 +27,7 @@ from gt_frame_check import relative_motion  # noqa: E402  (PnP-RANSAC of a frame
 
 from aceslam.errors import AceSlamError  # noqa: E402
 from aceslam.geometry import invert_pose, kabsch_batched, ray_weighted_refine, rotation_angle_deg  # noqa: E402
-from aceslam.tum import TumSequence  # noqa: E402
+from aceslam.io.tum import TumSequence  # noqa: E402
 
 WEIGHTS = (0.3, 0.1, 0.03, 0.01)
 

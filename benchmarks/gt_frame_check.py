@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from aceslam.geometry import invert_pose, rotation_angle_deg
-from aceslam.tum import TumSequence
+from aceslam.io.tum import TumSequence
 
 # Bonn RGB-D Dynamic's marker-to-camera transform (its compute_global_transformation.py), with the
 # rotation block orthonormalised (the published one carries a ~6% scale)

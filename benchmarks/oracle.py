@@ -21,14 +21,14 @@ import numpy as np
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from aceslam.device import resolve_device
-from aceslam.evaluation import ate_rmse
-from aceslam.features import build_extractor
+from aceslam.eval.ate import ate_rmse
+from aceslam.features.extractors import build_extractor
 from aceslam.geometry import invert_pose
 from aceslam.presets import preset_config
-from aceslam.runner import keyframe_trajectory, run_slam
-from aceslam.slam import AceSlam
-from aceslam.synthetic import SyntheticSequence, preset
-from aceslam.tum import TumSequence
+from aceslam.slam.runner import keyframe_trajectory, run_slam
+from aceslam.slam.system import AceSlam
+from aceslam.io.synthetic import SyntheticSequence, preset
+from aceslam.io.tum import TumSequence
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 

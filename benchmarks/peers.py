@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from aceslam.sequence import RGBDSequence
-from aceslam.trajectory import Trajectory
+from aceslam.io.sequence import RGBDSequence
+from aceslam.io.trajectory import Trajectory
 
 #: Depth beyond this many metres is dropped when the Open3D RGB-D images are built
 #: (OdometryOption's own default ``depth_max`` is 4 m as well).

@@ -31,9 +31,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from aceslam.presets import preset_config  # noqa: E402
-from aceslam.runner import run_slam  # noqa: E402
-from aceslam.synthetic import SyntheticSequence, preset  # noqa: E402
-from aceslam.tum import TumSequence, write_tum_sequence  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
+from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
+from aceslam.io.tum import TumSequence, write_tum_sequence  # noqa: E402
 
 # (stage, thread, what it is), in pipeline order; "cycle" contains window_* , feature_sampling, map_step
 STAGES = [

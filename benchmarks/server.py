@@ -31,12 +31,12 @@ import httpx  # noqa: E402
 import numpy as np
 import torch
 
-from aceslam.artifact import build_artifact, serialize
+from aceslam.artifact.core import build_artifact, serialize
 from aceslam.config import SlamConfig
-from aceslam.keys import generate_keypair, load_private_key
-from aceslam.query import features_to_query
-from aceslam.runner import run_slam
-from aceslam.synthetic import SyntheticSequence, preset
+from aceslam.artifact.keys import generate_keypair, load_private_key
+from aceslam.reloc.query import features_to_query
+from aceslam.slam.runner import run_slam
+from aceslam.io.synthetic import SyntheticSequence, preset
 
 FEATURES = (1024, 2048, 4096)
 CLIENTS = (1, 4, 16)

@@ -30,12 +30,12 @@ sys.path.insert(0, str(ROOT / "examples"))
 
 from _common import local_server, stream_realtime  # noqa: E402
 
-from aceslam.evaluation import ate_rmse  # noqa: E402
+from aceslam.eval.ate import ate_rmse  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
-from aceslam.runner import run_slam  # noqa: E402
-from aceslam.sequence import RGBDSequence  # noqa: E402
-from aceslam.synthetic import SyntheticSequence, preset  # noqa: E402
-from aceslam.trajectory import poses_from_list  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
+from aceslam.io.sequence import RGBDSequence  # noqa: E402
+from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
+from aceslam.io.trajectory import poses_from_list  # noqa: E402
 from aceslam_client import CameraModel, Client  # noqa: E402
 
 

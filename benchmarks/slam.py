@@ -25,12 +25,12 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 sys.path.append(str(Path(__file__).resolve().parent))
 
 from aceslam.errors import InputError  # noqa: E402
-from aceslam.evaluation import ate_rmse  # noqa: E402
-from aceslam.maps import write_map_file  # noqa: E402
+from aceslam.eval.ate import ate_rmse  # noqa: E402
+from aceslam.artifact.maps import write_map_file  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
-from aceslam.runner import run_slam  # noqa: E402
-from aceslam.synthetic import SyntheticSequence, preset  # noqa: E402
-from aceslam.tum import TumSequence  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
+from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
+from aceslam.io.tum import TumSequence  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -54,7 +54,7 @@ def materialise(name: str, seq, tmp: Path):
     """Synthetic scenes are rendered to disk first, so every run decodes files like a real one."""
     if not name.startswith("synthetic"):
         return seq
-    from aceslam.tum import write_tum_sequence
+    from aceslam.io.tum import write_tum_sequence
 
     return TumSequence(write_tum_sequence(seq, tmp / name))
 

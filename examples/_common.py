@@ -113,7 +113,7 @@ def add_sequence_args(parser, frames: int = 60, width: int = 320) -> None:
 
 def synthetic(frames: int, width: int, seed: int):
     """A synthetic demo-room sequence (the SDK's generator), its rendered frames and client camera."""
-    from aceslam.synthetic import SyntheticSequence, preset
+    from aceslam.io.synthetic import SyntheticSequence, preset
     from aceslam_client import CameraModel
 
     f = 525.0 * width / 640

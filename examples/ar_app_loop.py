@@ -46,7 +46,7 @@ def noisy_tracking(gt_F44: np.ndarray, rng, rot_bias_deg: float, trans_bias_m: f
 
 def mapping_walk(frames: list, passes: int) -> list:
     """The mapping capture: the path walked ``passes`` times (forth, back, ...), timestamps running on."""
-    from aceslam.camera import RGBDFrame
+    from aceslam.io.camera import RGBDFrame
 
     walk, dt = [], frames[1].timestamp - frames[0].timestamp if len(frames) > 1 else 1 / 30
     for k in range(passes):
@@ -58,8 +58,8 @@ def mapping_walk(frames: list, passes: int) -> list:
 
 def map_to_ground_truth(result, gt) -> np.ndarray:
     """``gt_from_map``: the session's keyframe poses fitted to the ground truth (evaluation only)."""
-    from aceslam.evaluation import pose_aligned_errors
-    from aceslam.trajectory import poses_from_list
+    from aceslam.eval.ate import pose_aligned_errors
+    from aceslam.io.trajectory import poses_from_list
 
     est = poses_from_list([k.timestamp for k in result.keyframe_poses], [np.asarray(k.world_from_cam) for k in result.keyframe_poses])
     return pose_aligned_errors(gt, est)[2]

@@ -13,10 +13,10 @@ from pathlib import Path
 from _common import add_sequence_args, synthetic
 
 from aceslam.config import SlamConfig
-from aceslam.evaluation import ate_rmse
-from aceslam.maps import signing_key_for, write_map_file
-from aceslam.runner import run_slam
-from aceslam.tum import TumSequence, write_tum_sequence
+from aceslam.eval.ate import ate_rmse
+from aceslam.artifact.maps import signing_key_for, write_map_file
+from aceslam.slam.runner import run_slam
+from aceslam.io.tum import TumSequence, write_tum_sequence
 
 
 def main() -> None:

@@ -14,11 +14,11 @@ import numpy as np
 from _common import add_sequence_args, synthetic
 
 from aceslam.config import SlamConfig
-from aceslam.evaluation import ate_rmse, pose_aligned_errors, recall
-from aceslam.keys import generate_keypair, load_private_key
-from aceslam.maps import load_map, write_map_file
-from aceslam.runner import run_slam
-from aceslam.trajectory import poses_from_list
+from aceslam.eval.ate import ate_rmse, pose_aligned_errors, recall
+from aceslam.artifact.keys import generate_keypair, load_private_key
+from aceslam.artifact.maps import load_map, write_map_file
+from aceslam.slam.runner import run_slam
+from aceslam.io.trajectory import poses_from_list
 
 
 def main() -> None:

@@ -39,8 +39,8 @@ def main() -> None:
         print(f"map {map_id}: {res.size_bytes / 1024:.0f} KB, {res.keyframes} keyframes, {res.map_steps} map steps; "
               f"frames sent {session.frames_sent}, dropped on the device {session.frames_dropped}, "
               f"processed {res.frames_processed}, skipped by the server {res.frames_skipped}")
-        from aceslam.evaluation import ate_rmse
-        from aceslam.trajectory import poses_from_list
+        from aceslam.eval.ate import ate_rmse
+        from aceslam.io.trajectory import poses_from_list
 
         est = poses_from_list([k.timestamp for k in res.keyframe_poses], [np.asarray(k.world_from_cam) for k in res.keyframe_poses])
         print(f"keyframe ATE vs ground truth: {ate_rmse(seq.ground_truth, est).rmse_m:.3f} m")

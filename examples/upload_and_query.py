@@ -20,9 +20,9 @@ from aceslam_client import Client
 def build_map(seq, out_dir: Path) -> tuple[Path, Path]:
     """A signed map of ``seq`` made with the SDK (real time), and its signer's public key."""
     from aceslam.config import SlamConfig
-    from aceslam.keys import generate_keypair, load_private_key
-    from aceslam.maps import write_map_file
-    from aceslam.runner import run_slam
+    from aceslam.artifact.keys import generate_keypair, load_private_key
+    from aceslam.artifact.maps import write_map_file
+    from aceslam.slam.runner import run_slam
 
     run = run_slam(seq, SlamConfig(mode="realtime", seed=0))
     priv, pub = generate_keypair(out_dir / "key")

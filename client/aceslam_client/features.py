@@ -1,6 +1,6 @@
 """On-device features: the exported extractor (ONNX) through onnxruntime, numpy + OpenCV only.
 
-Reproduces the SDK's ``FeatureExtractor.extract`` exactly (``aceslam.features``, recorded in the
+Reproduces the SDK's ``FeatureExtractor.extract`` exactly (``aceslam.features.extractors``, recorded in the
 model's sidecar JSON): RGB → gray (``cv2.cvtColor``), resize with ``INTER_AREA`` to
 ``(round(W·s), round(H·s))``, crop to multiples of 8, ``/ 255``; descriptor cell ``(i, j)`` sits
 at resized pixel ``(8j + 3.5, 8i + 3.5)``, i.e. original pixel ``(p + 0.5) / s − 0.5``; depth is

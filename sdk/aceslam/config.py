@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from .errors import ConfigError
+from aceslam.errors import ConfigError
 
 FEATURE_KINDS = ("xfeat", "xfeat-sparse", "ace")
 HEAD_KINDS = ("trimlp", "hommlp")
@@ -181,7 +181,7 @@ class MappingConfig:
     # confirmed matches: Bonn 15.7 / 18.3, fr1/rpy 3.7 / 5.8 / 5.3 (little overlap that far back)
     match_consistency_m: float = 0.0
     match_consistency_min: int = 30
-    # moving content (aceslam.dynamics): a matched tracking keypoint whose world point moved more
+    # moving content (aceslam.slam.moving): a matched tracking keypoint whose world point moved more
     # than this since the reference keyframe is moving (0 = off); dense features with more moving
     # than static matched keypoints within ``moving_radius_m`` (3D) neither score nor train the
     # map. Offline keyframe ATE, 300 frames, SLAM seeds 0 / 1, 1 torch thread, off → 0.15 m: Bonn

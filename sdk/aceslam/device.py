@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from .errors import ConfigError
+from aceslam.errors import ConfigError
 
 
 def resolve_device(name: str = "auto") -> torch.device:

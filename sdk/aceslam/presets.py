@@ -13,8 +13,8 @@ from typing import Callable
 
 import torch
 
-from .config import SlamConfig
-from .errors import ConfigError
+from aceslam.config import SlamConfig
+from aceslam.errors import ConfigError
 
 
 def cpu_fast(mode: str = "realtime") -> SlamConfig:

@@ -3,7 +3,7 @@
 On CUDA the head's forward pass is a few small matmuls whose cost is dominated by launch
 overhead, so running 16 queries' descriptors as one (ΣM, D) batch costs about as much as one query.
 A query waits at most ``window_s`` for companions. RANSAC then runs per query (it is already
-batched over hypotheses inside :func:`aceslam.ransac.ransac_pose`). On CPU the forward pass is
+batched over hypotheses inside :func:`aceslam.reloc.ransac.ransac_pose`). On CPU the forward pass is
 a small share of a query's time and batching only adds the wait, so it is off by default there
 (``ACESLAM_BATCHING=auto``).
 """

@@ -74,7 +74,7 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
 
 def cmd_trust_add(args: argparse.Namespace) -> int:
     from aceslam.errors import KeyFileError
-    from aceslam.keys import key_id, load_public_key
+    from aceslam.artifact.keys import key_id, load_public_key
 
     try:
         pub = load_public_key(args.pub)

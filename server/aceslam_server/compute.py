@@ -2,7 +2,7 @@
 
 A query runs as: fp16 descriptors → (seeded random subset of at most ``ransac_max_points``) → the
 map's head predicts world points (N, 3) → RGB-D: the SDK's batched 3-point Kabsch RANSAC
-(:func:`aceslam.ransac.ransac_pose`); RGB-only: OpenCV ``solvePnPRansac`` on (world point,
+(:func:`aceslam.reloc.ransac.ransac_pose`); RGB-only: OpenCV ``solvePnPRansac`` on (world point,
 keypoint) pairs. Every query gets a fresh generator seeded with ``ransac_seed``, so an answer does
 not depend on which other queries ran before or beside it, and it equals
 ``SceneMap(artifact, device, seed=ransac_seed).relocalize_points(...)`` on the same fp16-rounded
@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import torch
-from aceslam.artifact import MapArtifact
+from aceslam.artifact.core import MapArtifact
 from aceslam.config import RansacConfig
-from aceslam.heads import SceneHead
-from aceslam.ransac import ransac_pose
+from aceslam.reloc.heads import SceneHead
+from aceslam.reloc.ransac import ransac_pose
 from aceslam_client.wire import KIND_RGBD, CameraModel, Query
 
 from .metrics import Metrics

@@ -1,7 +1,7 @@
 """Extractor models for devices: ``GET /v1/extractors``, ``/v1/extractors/{id}/info``, ``/v1/extractors/{id}``.
 
 A device must compute exactly the features the server's maps were built from, so the server
-serves the ONNX export of its extractor (``aceslam.onnx_export``) with its SHA-256
+serves the ONNX export of its extractor (``aceslam.features.onnx_export``) with its SHA-256
 (``X-Content-SHA256``, also the strong ``ETag``; ``If-None-Match`` answers 304). The model is
 exported once, on first request, into ``DATA_DIR/extractors/`` (model then sidecar JSON, each
 written atomically: a sidecar exists only next to a complete model) and re-exported if the files
@@ -20,8 +20,8 @@ from typing import Annotated
 
 import anyio.to_thread
 from aceslam.config import FeatureConfig
-from aceslam.features import sha256_file
-from aceslam.onnx_export import export_extractor
+from aceslam.features.extractors import sha256_file
+from aceslam.features.onnx_export import export_extractor
 from aceslam_client.models import ExtractorInfo, ExtractorList
 from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi import Path as PathParam

@@ -16,9 +16,9 @@ from typing import TypeVar
 import anyio
 import anyio.to_thread
 import torch
-from aceslam.artifact import MapArtifact, parse
+from aceslam.artifact.core import MapArtifact, parse
 from aceslam.device import resolve_device
-from aceslam.keys import load_trusted_keys
+from aceslam.artifact.keys import load_trusted_keys
 from aceslam_client.wire import KIND_RGBD, LocalizeResponse, MapInfo, Timings, decode_query, pose_fields
 
 from .auth import Principal

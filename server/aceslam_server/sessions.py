@@ -2,7 +2,7 @@
 
 The client authenticates on the handshake (``Authorization: Bearer <key>``), sends a JSON
 ``start``, then binary frame messages (features + local points, :mod:`aceslam_client.framing`)
-and finally ``finish``. The server runs :class:`aceslam.live.LiveSlam` on them in strict real
+and finally ``finish``. The server runs :class:`aceslam.slam.live.LiveSlam` on them in strict real
 time and sends each processed frame's pose back as soon as it is computed. ``finish`` builds
 the map artifact from the session's head, signs it with the server's own key (made under
 ``DATA_DIR/server-key/`` on first use, its public key added to the trusted keys) and registers
@@ -25,13 +25,13 @@ from typing import Iterator
 
 import anyio.to_thread
 import numpy as np
-from aceslam.artifact import build_artifact, serialize
+from aceslam.artifact.core import build_artifact, serialize
 from aceslam.errors import AceSlamError
-from aceslam.features import xfeat_weights_path, sha256_file
-from aceslam.keys import PRIVATE_KEY_NAME, generate_keypair, key_id, load_private_key, public_key_pem
-from aceslam.live import LiveSlam, LiveSummary, frame_features, warm_up
+from aceslam.features.extractors import xfeat_weights_path, sha256_file
+from aceslam.artifact.keys import PRIVATE_KEY_NAME, generate_keypair, key_id, load_private_key, public_key_pem
+from aceslam.slam.live import LiveSlam, LiveSummary, frame_features, warm_up
 from aceslam.presets import preset_config
-from aceslam.slam import FrameResult
+from aceslam.slam.system import FrameResult
 from aceslam_client.framing import FRAME_HEADER_BYTES, decode_frame
 from aceslam_client.models import (
     ErrorMessage,

@@ -20,10 +20,10 @@ def tiny_map(signing_key=None, descriptor_dim: int = 64, seed: int = 0) -> bytes
     """A valid artifact with a random small (untrained) head: fast, for API tests."""
     import torch
 
-    from aceslam.artifact import build_artifact, serialize
+    from aceslam.artifact.core import build_artifact, serialize
     from aceslam.config import HeadConfig
-    from aceslam.features import XFeatDense, xfeat_weights_path, sha256_file
-    from aceslam.heads import build_head
+    from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
+    from aceslam.reloc.heads import build_head
 
     torch.manual_seed(seed)
     head = build_head(descriptor_dim, HeadConfig(hidden=32, layers=2, grid=8))

@@ -13,7 +13,7 @@ from client_helpers import camera_of, create_key, local_server, tiny_map, trust
 @pytest.fixture(scope="session")
 def onnx_model(tmp_path_factory) -> Path:
     """The SDK's ONNX export of XFeat dense (the file a server serves)."""
-    from aceslam.onnx_export import export_extractor
+    from aceslam.features.onnx_export import export_extractor
 
     path, _ = export_extractor(tmp_path_factory.mktemp("onnx"))
     return path
@@ -22,7 +22,7 @@ def onnx_model(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def small_sequence():
     """60 frames of the demo room at 320x240, 30 Hz."""
-    from aceslam.synthetic import SyntheticSequence, preset
+    from aceslam.io.synthetic import SyntheticSequence, preset
 
     return SyntheticSequence(preset("demo", num_frames=60, width=320, height=240, fx=262.5, fy=262.5, seed=3))
 
@@ -48,7 +48,7 @@ class Live:
 
 @pytest.fixture(scope="session")
 def live(tmp_path_factory) -> Live:
-    from aceslam.keys import generate_keypair, load_private_key
+    from aceslam.artifact.keys import generate_keypair, load_private_key
 
     root = tmp_path_factory.mktemp("client-live")
     priv, pub = generate_keypair(root / "signer")

@@ -20,7 +20,7 @@ def test_onnx_features_equal_torch(onnx_model, small_frames, small_sequence, sma
     import torch
 
     from aceslam.config import FeatureConfig
-    from aceslam.features import build_extractor
+    from aceslam.features.extractors import build_extractor
 
     sdk = build_extractor(FeatureConfig(scale=scale), torch.device("cpu"))
     client = FeatureExtractor(onnx_model, scale=scale)

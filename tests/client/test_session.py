@@ -46,8 +46,8 @@ def test_stream_finish_register_query(live, small_frames, small_sequence, small_
         assert res.keyframes == len(res.keyframe_poses) >= 5 and res.map_steps > 0
         assert list(s.poses()) == [] or True  # the iterator ends once the session is over
         # the keyframe trajectory against the ground truth (SE(3)-aligned ATE, as the SDK reports it)
-        from aceslam.evaluation import ate_rmse
-        from aceslam.trajectory import poses_from_list
+        from aceslam.eval.ate import ate_rmse
+        from aceslam.io.trajectory import poses_from_list
 
         est = poses_from_list([k.timestamp for k in res.keyframe_poses], [np.asarray(k.world_from_cam) for k in res.keyframe_poses])
         ate = ate_rmse(small_sequence.ground_truth, est).rmse_m

@@ -21,7 +21,7 @@ from safetensors.torch import save as st_save
 
 from aceslam import __version__
 from aceslam import errors as E
-from aceslam.artifact import (
+from aceslam.artifact.core import (
     MAGIC,
     MAX_FILE_BYTES,
     MAX_HEADER_BYTES,
@@ -38,8 +38,8 @@ from aceslam.artifact import (
     verify_file,
 )
 from aceslam.config import HeadConfig
-from aceslam.heads import SceneHead, build_head
-from aceslam.keys import key_id
+from aceslam.reloc.heads import SceneHead, build_head
+from aceslam.artifact.keys import key_id
 
 D = 8
 SMALL = {
@@ -75,7 +75,7 @@ _AUTO = object()
 
 
 def assemble(header: dict, blob: bytes, key: Ed25519PrivateKey | None = None, digest: object = _AUTO) -> bytes:
-    """The layout of docs/artifact.md, written independently of aceslam.artifact."""
+    """The layout of docs/artifact.md, written independently of aceslam.artifact.core."""
     header = dict(header, tensors_sha256=hashlib.sha256(blob).hexdigest() if digest is _AUTO else digest)
     hb = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
     prefix = MAGIC + struct.pack("<I", len(hb)) + hb + struct.pack("<Q", len(blob)) + blob

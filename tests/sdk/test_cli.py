@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from aceslam.cli import main
-from aceslam.synthetic import SyntheticSequence, preset
-from aceslam.tum import write_tum_sequence
+from aceslam.cli.app import main
+from aceslam.io.synthetic import SyntheticSequence, preset
+from aceslam.io.tum import write_tum_sequence
 
 SUMMARY_KEYS = {
     "ate_rmse_m", "online_ate_rmse_m", "rt_factor", "fps_equivalent", "frames_total", "frames_processed",
@@ -121,7 +121,7 @@ def test_bad_max_frames(small_tum, tmp_path, capsys):
 
 def test_console_script_reports_errors_without_traceback(tmp_path):
     p = subprocess.run(
-        [sys.executable, "-m", "aceslam.cli", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "aceslam.cli.app", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
         capture_output=True, text=True, timeout=120,
     )
     assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.startswith("error:")

@@ -5,14 +5,14 @@ import json
 import pytest
 import torch
 
-from aceslam.artifact import build_artifact, save_map
-from aceslam.cli import main
+from aceslam.artifact.core import build_artifact, save_map
+from aceslam.cli.app import main
 from aceslam.config import HeadConfig
-from aceslam.features import XFeatDense, xfeat_weights_path, sha256_file
-from aceslam.heads import build_head
-from aceslam.keys import load_private_key
-from aceslam.synthetic import SyntheticSequence, preset
-from aceslam.tum import write_tum_sequence
+from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
+from aceslam.reloc.heads import build_head
+from aceslam.artifact.keys import load_private_key
+from aceslam.io.synthetic import SyntheticSequence, preset
+from aceslam.io.tum import write_tum_sequence
 
 
 @pytest.fixture()
@@ -97,8 +97,8 @@ def test_relocalize_runs_and_reports(keys_dir, tmp_path, capsys):
 def test_relocalize_excludes_the_keyframes_of_a_trajectory(keys_dir, tmp_path, capsys):
     import numpy as np
 
-    from aceslam.trajectory import poses_from_list, write_tum_trajectory
-    from aceslam.tum import TumSequence
+    from aceslam.io.trajectory import poses_from_list, write_tum_trajectory
+    from aceslam.io.tum import TumSequence
 
     seq = write_tum_sequence(SyntheticSequence(preset("tiny")), tmp_path / "seq", max_frames=6)
     stamps = TumSequence(seq).timestamps_F

@@ -6,12 +6,12 @@ import torch
 
 from aceslam.config import HeadConfig, RansacConfig
 from aceslam.presets import preset_config
-from aceslam.evaluation import ate_rmse
+from aceslam.eval.ate import ate_rmse
 from aceslam.geometry import make_pose
-from aceslam.heads import build_head
-from aceslam.ransac import ransac_pose
-from aceslam.runner import run_slam
-from aceslam.synthetic import SyntheticSequence, preset
+from aceslam.reloc.heads import build_head
+from aceslam.reloc.ransac import ransac_pose
+from aceslam.slam.runner import run_slam
+from aceslam.io.synthetic import SyntheticSequence, preset
 
 pytestmark = [pytest.mark.cuda, pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")]
 

@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from aceslam.dynamics import inherited_flags, moved_keypoints, static_features
+from aceslam.slam.moving import inherited_flags, moved_keypoints, static_features
 
 
 def _pose(t):
@@ -51,7 +51,7 @@ def test_static_mask_covers_the_mover_and_stops_at_its_depth_edge():
 
 
 def test_crowd_gate_measures_the_camera_speed_from_median_positions():
-    from aceslam.dynamics import CrowdGate
+    from aceslam.slam.moving import CrowdGate
 
     gate = CrowdGate(min_share=0.7, max_speed_mps=0.2, clear_s=1.0)
     assert gate.camera_speed(0.0) is None  # no history

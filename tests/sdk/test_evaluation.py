@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from aceslam.errors import InputError
-from aceslam.evaluation import associate_like_evo, ate_rmse, pose_aligned_errors, recall, relocalization_errors
+from aceslam.eval.ate import associate_like_evo, ate_rmse, pose_aligned_errors, recall, relocalization_errors
 from aceslam.geometry import make_pose, quat_xyzw_to_matrix
-from aceslam.trajectory import Trajectory, read_tum_trajectory, write_tum_trajectory
+from aceslam.io.trajectory import Trajectory, read_tum_trajectory, write_tum_trajectory
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 

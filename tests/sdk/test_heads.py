@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from aceslam.config import HeadConfig
-from aceslam.heads import HomMLP, TriMLP, build_head
+from aceslam.reloc.heads import HomMLP, TriMLP, build_head
 
 
 def test_trimlp_vote_math_matches_the_paper_formula():

@@ -5,7 +5,7 @@ import torch
 import torch.nn.functional as F
 
 from aceslam.config import FeatureConfig
-from aceslam.matching import mutual_matches
+from aceslam.features.matching import mutual_matches
 
 
 def test_mutual_matches_recover_a_permutation_and_drop_dissimilar_pairs():
@@ -22,8 +22,8 @@ def test_mutual_matches_recover_a_permutation_and_drop_dissimilar_pairs():
 
 
 def test_dense_extractor_adds_subcell_tracking_keypoints_with_depth():
-    from aceslam.features import build_extractor
-    from aceslam.synthetic import SyntheticSequence, preset
+    from aceslam.features.extractors import build_extractor
+    from aceslam.io.synthetic import SyntheticSequence, preset
 
     seq = SyntheticSequence(preset("demo", num_frames=2))  # 640x480: the tiny scene is too coarse
     on = build_extractor(FeatureConfig(track_keypoints=128), torch.device("cpu"))
@@ -65,7 +65,7 @@ def test_tracking_settings_out_of_range_are_config_errors():
 
 
 def _tracked(points_K3: torch.Tensor, desc_KD: torch.Tensor, i: int):
-    from aceslam.features import FrameFeatures
+    from aceslam.features.extractors import FrameFeatures
 
     return FrameFeatures(
         index=i, timestamp=0.2 * i, descriptors_ND=torch.zeros(1, 8), points_cam_N3=torch.zeros(1, 3),
@@ -76,7 +76,7 @@ def _tracked(points_K3: torch.Tensor, desc_KD: torch.Tensor, i: int):
 
 def test_consistency_check_drops_matches_that_an_older_keyframe_contradicts():
     from aceslam.config import SlamConfig
-    from aceslam.slam import AceSlam, Keyframe
+    from aceslam.slam.system import AceSlam, Keyframe
 
     g = torch.Generator().manual_seed(1)
     desc = F.normalize(torch.randn(100, 16, generator=g), dim=1)

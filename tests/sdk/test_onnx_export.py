@@ -8,13 +8,13 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from aceslam.artifact import build_artifact, save_map
-from aceslam.cli import main
+from aceslam.artifact.core import build_artifact, save_map
+from aceslam.cli.app import main
 from aceslam.config import FeatureConfig, HeadConfig
-from aceslam.features import build_extractor
-from aceslam.heads import build_head
-from aceslam.keys import generate_keypair, load_private_key
-from aceslam.synthetic import SyntheticSequence, preset
+from aceslam.features.extractors import build_extractor
+from aceslam.reloc.heads import build_head
+from aceslam.artifact.keys import generate_keypair, load_private_key
+from aceslam.io.synthetic import SyntheticSequence, preset
 
 
 @pytest.fixture(scope="module")
@@ -86,7 +86,7 @@ def test_export_refuses_untrusted_map(exported, tmp_path, capsys):
 
 def test_sparse_extractor_export_is_a_clear_error():
     from aceslam.errors import FeatureError
-    from aceslam.onnx_export import export_extractor_bytes
+    from aceslam.features.onnx_export import export_extractor_bytes
 
     with pytest.raises(FeatureError, match="dense extractors"):
         export_extractor_bytes(build_extractor(FeatureConfig(kind="xfeat-sparse"), torch.device("cpu")))

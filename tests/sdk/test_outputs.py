@@ -10,8 +10,8 @@ import pytest
 
 from aceslam.errors import InputError
 from aceslam.geometry import make_pose
-from aceslam.outputs import choose_plot_axes, plot_trajectory_png, write_ply
-from aceslam.trajectory import Trajectory
+from aceslam.eval.outputs import choose_plot_axes, plot_trajectory_png, write_ply
+from aceslam.io.trajectory import Trajectory
 
 
 def _read_ply(path: Path) -> tuple[list[str], np.ndarray]:

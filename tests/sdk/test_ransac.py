@@ -3,7 +3,7 @@ import torch
 
 from aceslam.config import RansacConfig
 from aceslam.geometry import invert_pose, make_pose, quat_xyzw_to_matrix, rotation_angle_deg
-from aceslam.ransac import ransac_pose
+from aceslam.reloc.ransac import ransac_pose
 
 
 def _scene(seed, n=2000, outlier_frac=0.5, noise=0.01):
@@ -107,7 +107,7 @@ def test_negative_refine_iterations_is_a_config_error():
 def test_ray_weights_follow_the_depth_noise_of_the_frame():
     """The fitted noise model: ~1 everywhere for exact depth; with depth noise growing as d²
     (matches carry it), far points weigh less along their rays than near ones."""
-    from aceslam.ransac import _ray_weights
+    from aceslam.reloc.ransac import _ray_weights
 
     g = torch.Generator().manual_seed(0)
     n = 600

@@ -7,8 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from aceslam.config import MappingConfig
-from aceslam.report import moving_content_summary
-from aceslam.slam import FrameResult
+from aceslam.eval.report import moving_content_summary
+from aceslam.slam.system import FrameResult
 
 
 def _run(shares: list[float]) -> SimpleNamespace:

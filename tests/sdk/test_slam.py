@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from aceslam.config import SlamConfig
-from aceslam.evaluation import ate_rmse
-from aceslam.runner import run_slam
-from aceslam.synthetic import SyntheticSequence, preset
+from aceslam.eval.ate import ate_rmse
+from aceslam.slam.runner import run_slam
+from aceslam.io.synthetic import SyntheticSequence, preset
 
 pytestmark = pytest.mark.slow
 

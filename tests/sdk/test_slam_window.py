@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 from aceslam.config import SlamConfig
-from aceslam.features import FrameFeatures
-from aceslam.ransac import RelocResult
-from aceslam.slam import AceSlam
+from aceslam.features.extractors import FrameFeatures
+from aceslam.reloc.ransac import RelocResult
+from aceslam.slam.system import AceSlam
 
 
 def _frame(i: int, rng: np.random.Generator) -> FrameFeatures:
@@ -72,8 +72,8 @@ def test_a_prepared_window_is_applied_without_relocalizing_again():
 
 @pytest.mark.parametrize("async_window", [False, True])
 def test_realtime_run_with_and_without_window_preparation(async_window):
-    from aceslam.runner import run_slam
-    from aceslam.synthetic import SyntheticSequence, preset
+    from aceslam.slam.runner import run_slam
+    from aceslam.io.synthetic import SyntheticSequence, preset
 
     seq = SyntheticSequence(preset("tiny"))  # 30 frames at 30 Hz: one second of wall clock
     cfg = SlamConfig(mode="realtime", realtime_async_window=async_window)
@@ -165,7 +165,7 @@ def test_negative_ray_iterations_are_a_config_error():
 def test_masked_features_the_map_explains_are_static_again():
     """A feature flagged as moving whose map prediction lies within τ of its observed world
     point (at the frame's pose) is static after all; the others stay masked."""
-    from aceslam.slam import Keyframe
+    from aceslam.slam.system import Keyframe
 
     system = AceSlam(SlamConfig(mode="offline"), descriptor_dim=8, device=torch.device("cpu"))
     feats = _frame(0, np.random.default_rng(0))

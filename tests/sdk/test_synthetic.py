@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from aceslam.camera import RGBDFrame
+from aceslam.io.camera import RGBDFrame
 from aceslam.errors import ConfigError, InputError
 from aceslam.geometry import rotation_angle_deg
-from aceslam.synthetic import CLEARANCE_M, SyntheticConfig, SyntheticSequence, preset
+from aceslam.io.synthetic import CLEARANCE_M, SyntheticConfig, SyntheticSequence, preset
 
 TRAJS = ("orbit", "sweep", "random")
 

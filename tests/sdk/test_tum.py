@@ -8,12 +8,12 @@ import cv2
 import numpy as np
 import pytest
 
-from aceslam.camera import Intrinsics, RGBDFrame
+from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.errors import InputError, SequenceError
 from aceslam.geometry import make_pose
-from aceslam.sequence import RGBDSequence
-from aceslam.trajectory import Trajectory
-from aceslam.tum import TumSequence, read_camera_txt, standard_tum_intrinsics, write_tum_sequence
+from aceslam.io.sequence import RGBDSequence
+from aceslam.io.trajectory import Trajectory
+from aceslam.io.tum import TumSequence, read_camera_txt, standard_tum_intrinsics, write_tum_sequence
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 W, H = 32, 24

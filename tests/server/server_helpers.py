@@ -15,13 +15,13 @@ import numpy as np
 import torch
 from fastapi.testclient import TestClient
 
-from aceslam.artifact import build_artifact, serialize
+from aceslam.artifact.core import build_artifact, serialize
 from aceslam.config import HeadConfig
-from aceslam.features import XFeatDense, xfeat_weights_path, sha256_file
-from aceslam.heads import build_head
-from aceslam.keys import generate_keypair, load_private_key
-from aceslam.sequence import RGBDSequence
-from aceslam.synthetic import SyntheticSequence
+from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
+from aceslam.reloc.heads import build_head
+from aceslam.artifact.keys import generate_keypair, load_private_key
+from aceslam.io.sequence import RGBDSequence
+from aceslam.io.synthetic import SyntheticSequence
 from aceslam_server.app import create_app
 from aceslam_server.auth import create_key
 from aceslam_server.settings import Settings

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from aceslam.evaluation import pose_aligned_errors, recall
-from aceslam.maps import SceneMap, pose_errors
-from aceslam.query import features_to_query, frame_to_query
-from aceslam.trajectory import Trajectory
+from aceslam.eval.ate import pose_aligned_errors, recall
+from aceslam.artifact.maps import SceneMap, pose_errors
+from aceslam.reloc.query import features_to_query, frame_to_query
+from aceslam.io.trajectory import Trajectory
 from aceslam_client.wire import LocalizeResponse
 
 OCTET = {"Content-Type": "application/octet-stream"}

@@ -11,10 +11,10 @@ import logging
 import sys
 from pathlib import Path
 
-from . import __version__
-from .config import FEATURE_KINDS, HEAD_KINDS, MODES, SlamConfig
-from .errors import AceSlamError, ArtifactError, InputError
-from .presets import PRESETS, preset_config
+from aceslam import __version__
+from aceslam.config import FEATURE_KINDS, HEAD_KINDS, MODES, SlamConfig
+from aceslam.errors import AceSlamError, ArtifactError, InputError
+from aceslam.presets import PRESETS, preset_config
 
 log = logging.getLogger("aceslam")
 
@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run SLAM on a TUM-layout RGB-D folder")
     run.add_argument("--tum", type=Path, required=True, help="TUM-layout folder (rgb.txt, depth.txt, ...)")
     _slam_args(run)
-    from .cli_maps import add_map_commands
+    from aceslam.cli.maps import add_map_commands
 
     add_map_commands(sub)
     return ap
@@ -96,9 +96,9 @@ def _config_from_args(args: argparse.Namespace) -> SlamConfig:
 
 
 def _run_and_report(sequence, args: argparse.Namespace) -> int:
-    from .maps import signing_key_for, write_map_file
-    from .report import write_outputs
-    from .runner import run_slam
+    from aceslam.artifact.maps import signing_key_for, write_map_file
+    from aceslam.eval.report import write_outputs
+    from aceslam.slam.runner import run_slam
 
     config = _config_from_args(args)
     key, key_note = signing_key_for(args.key)
@@ -118,8 +118,8 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .synthetic import SyntheticSequence, preset
-    from .tum import TumSequence, write_tum_sequence
+    from aceslam.io.synthetic import SyntheticSequence, preset
+    from aceslam.io.tum import TumSequence, write_tum_sequence
 
     args.out = args.out or Path("aceslam-demo")
     scene = SyntheticSequence(preset(args.scene, seed=args.seed))
@@ -131,7 +131,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .tum import TumSequence
+    from aceslam.io.tum import TumSequence
 
     if args.out is None:
         raise InputError("--out DIR is required")
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     handlers = {"demo": cmd_demo, "run": cmd_run}
-    from .cli_maps import MAP_HANDLERS
+    from aceslam.cli.maps import MAP_HANDLERS
 
     handlers.update(MAP_HANDLERS)
     try:

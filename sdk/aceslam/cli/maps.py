@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from aceslam.errors import InputError
 
 
 def add_map_commands(sub: argparse._SubParsersAction) -> None:
@@ -54,7 +54,7 @@ def add_map_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    from .keys import generate_keypair, key_id, load_public_key
+    from aceslam.artifact.keys import generate_keypair, key_id, load_public_key
 
     priv, pub = generate_keypair(args.out, overwrite=args.overwrite)
     print(f"wrote {priv} (private, mode 0600) and {pub}; key id {key_id(load_public_key(pub))}")
@@ -62,8 +62,8 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
 
 def cmd_sign(args: argparse.Namespace) -> int:
-    from .artifact import sign_file
-    from .keys import key_id, load_private_key
+    from aceslam.artifact.core import sign_file
+    from aceslam.artifact.keys import key_id, load_private_key
 
     key = load_private_key(args.key)
     art = sign_file(args.map, key)
@@ -72,8 +72,8 @@ def cmd_sign(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    from .artifact import verify_file
-    from .keys import load_trusted_keys
+    from aceslam.artifact.core import verify_file
+    from aceslam.artifact.keys import load_trusted_keys
 
     art = verify_file(args.map, load_trusted_keys(args.trusted))
     print(f"valid: map {art.map_id} signed by {art.signer_key_id}")
@@ -81,8 +81,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from .artifact import inspect_file
-    from .keys import load_trusted_keys
+    from aceslam.artifact.core import inspect_file
+    from aceslam.artifact.keys import load_trusted_keys
 
     trusted = load_trusted_keys(args.trusted) if args.trusted else None
     print(json.dumps(inspect_file(args.map, trusted), indent=2))
@@ -90,7 +90,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _own_public_keys() -> list[Path]:
-    from .keys import default_user_key
+    from aceslam.artifact.keys import default_user_key
 
     _, path, _ = default_user_key()
     pub = Path(path).with_suffix(".pub")
@@ -98,11 +98,11 @@ def _own_public_keys() -> list[Path]:
 
 
 def cmd_relocalize(args: argparse.Namespace) -> int:
-    from .evaluation import pose_aligned_errors, recall
-    from .maps import load_map
-    from .outputs import atomic_write_bytes
-    from .trajectory import poses_from_list, write_tum_trajectory
-    from .tum import TumSequence
+    from aceslam.eval.ate import pose_aligned_errors, recall
+    from aceslam.artifact.maps import load_map
+    from aceslam.eval.outputs import atomic_write_bytes
+    from aceslam.io.trajectory import poses_from_list, write_tum_trajectory
+    from aceslam.io.tum import TumSequence
 
     if args.every < 1:
         raise InputError("--every must be at least 1")
@@ -154,7 +154,7 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
 def _excluded_stamps(path: Path | None) -> np.ndarray:
     if path is None:
         return np.zeros(0)
-    from .trajectory import read_tum_trajectory
+    from aceslam.io.trajectory import read_tum_trajectory
 
     return read_tum_trajectory(path).timestamps_F
 
@@ -162,9 +162,9 @@ def _excluded_stamps(path: Path | None) -> np.ndarray:
 def cmd_export_onnx(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from .config import FeatureConfig
-    from .maps import load_map
-    from .onnx_export import export_extractor, export_head
+    from aceslam.config import FeatureConfig
+    from aceslam.artifact.maps import load_map
+    from aceslam.features.onnx_export import export_extractor, export_head
 
     scene_map = None
     if args.map is not None:
@@ -180,7 +180,7 @@ def cmd_export_onnx(args: argparse.Namespace) -> int:
     model, info = export_extractor(args.out, config)
     print(f"wrote {model} (extractor {info.extractor_id}, onnx sha256 {info.onnx_sha256})")
     if scene_map is not None:
-        from .artifact import check_extractor
+        from aceslam.artifact.core import check_extractor
 
         check_extractor(scene_map.artifact, info.extractor_id, info.weights_sha256, info.descriptor_dim)
         print(f"wrote {export_head(args.out, scene_map.artifact)} (map {scene_map.map_id})")

@@ -1,7 +1,7 @@
 """The ACE-SLAM system: tracking by relocalization, keyframes, windowed map optimisation.
 
 One :class:`AceSlam` holds the map (an SCR head), the keyframes with their poses and inlier
-ratios, and the optimiser. It is driven from outside (see :mod:`aceslam.runner`):
+ratios, and the optimiser. It is driven from outside (see :mod:`aceslam.slam.runner`):
 ``insert(features)`` for each frame taken from the stream, ``cycle()`` for one optimisation cycle
 (window → relocalize → sample features → ``N_B`` map steps). In real-time mode the runner sets
 ``poll`` so a cycle lets newly extracted frames in between its sub-steps (PTAM-style
@@ -19,15 +19,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .config import SlamConfig
-from .dynamics import CrowdGate, inherited_flags, moved_keypoints, static_features
-from .features import FrameFeatures
-from .geometry import extrapolate_pose
-from .heads import SceneHead, build_head
-from .matching import mutual_matches
-from .ransac import RelocResult, ransac_pose
-from .timing import StageTimer
-from .window import feature_counts, select_window
+from aceslam.config import SlamConfig
+from aceslam.slam.moving import CrowdGate, inherited_flags, moved_keypoints, static_features
+from aceslam.features.extractors import FrameFeatures
+from aceslam.geometry import extrapolate_pose
+from aceslam.reloc.heads import SceneHead, build_head
+from aceslam.features.matching import mutual_matches
+from aceslam.reloc.ransac import RelocResult, ransac_pose
+from aceslam.timing import StageTimer
+from aceslam.slam.window import feature_counts, select_window
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +46,7 @@ class Keyframe:
     # an older keyframe that checks the matches to ``ref`` (moving content disagrees), and the matches to it
     check: "Keyframe | None" = None
     check_matches: tuple[torch.Tensor, torch.Tensor] | None = None
-    # moving content (see :mod:`aceslam.dynamics`): tracking keypoints on it, and the dense
+    # moving content (see :mod:`aceslam.slam.moving`): tracking keypoints on it, and the dense
     # features that are static (None: all), which alone are scored and train the map
     moving_K: torch.Tensor | None = None
     moved_K: torch.Tensor | None = None  # those seen moving here (the others inherited the flag)

@@ -13,13 +13,13 @@ from typing import Iterable
 import numpy as np
 import torch
 
-from .artifact import MapArtifact, build_artifact, check_extractor, load_map_file, save_map
-from .camera import Intrinsics, RGBDFrame
-from .config import QUERY_REFINE_ITERATIONS, FeatureConfig, RansacConfig
-from .device import resolve_device
-from .features import FeatureExtractor, FrameFeatures, build_extractor
-from .keys import default_user_key, load_private_key, load_trusted_keys
-from .ransac import RelocResult, ransac_pose
+from aceslam.artifact.core import MapArtifact, build_artifact, check_extractor, load_map_file, save_map
+from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.config import QUERY_REFINE_ITERATIONS, FeatureConfig, RansacConfig
+from aceslam.device import resolve_device
+from aceslam.features.extractors import FeatureExtractor, FrameFeatures, build_extractor
+from aceslam.artifact.keys import default_user_key, load_private_key, load_trusted_keys
+from aceslam.reloc.ransac import RelocResult, ransac_pose
 
 log = logging.getLogger(__name__)
 
@@ -92,7 +92,7 @@ class SceneMap:
         return self.relocalize_points(feats.descriptors_ND, feats.points_cam_N3)
 
     def relocalize_points(self, descriptors_ND: torch.Tensor, points_cam_N3: torch.Tensor) -> RelocResult:
-        from .errors import InputError
+        from aceslam.errors import InputError
 
         if descriptors_ND.ndim != 2 or descriptors_ND.shape[1] != self.artifact.descriptor_dim:
             raise InputError(
@@ -132,7 +132,7 @@ def load_map(
 
 def pose_errors(estimate_44: np.ndarray, reference_44: np.ndarray) -> tuple[float, float]:
     """Translation (m) and rotation (deg) error between two world_from_cam poses."""
-    from .geometry import invert_pose, rotation_angle_deg
+    from aceslam.geometry import invert_pose, rotation_angle_deg
 
     d = invert_pose(reference_44) @ estimate_44
     return float(np.linalg.norm(d[:3, 3])), rotation_angle_deg(d[:3, :3])

@@ -1,11 +1,11 @@
 """Streaming ACE-SLAM: frames pushed by a caller (a network session), in strict real time.
 
-:class:`LiveSlam` wraps :class:`~aceslam.slam.AceSlam` with one tracking/mapping thread fed
+:class:`LiveSlam` wraps :class:`~aceslam.slam.system.AceSlam` with one tracking/mapping thread fed
 through the runner's one-slot mailbox: :meth:`LiveSlam.submit` never blocks; a frame that arrives
 while the thread is busy replaces the unconsumed one (skipped, as with a live camera). The thread
 runs optimisation cycles whenever no frame waits and inserts new frames between a cycle's
-sub-steps (PTAM-style interruption, the same ``poll`` hook as :mod:`aceslam.runner`). Each
-inserted frame's :class:`~aceslam.slam.FrameResult` goes to the ``on_result`` callback (called on
+sub-steps (PTAM-style interruption, the same ``poll`` hook as :mod:`aceslam.slam.runner`). Each
+inserted frame's :class:`~aceslam.slam.system.FrameResult` goes to the ``on_result`` callback (called on
 the mapping thread) as soon as it is computed.
 
 Like the local real-time runner, at most ``config.realtime_max_fps`` frames per second of stream
@@ -25,13 +25,13 @@ from typing import Callable
 import numpy as np
 import torch
 
-from .config import SlamConfig
-from .errors import AceSlamError, InputError
-from .features import FrameFeatures
-from .ransac import RelocResult
-from .runner import Mailbox
-from .slam import AceSlam, FrameResult, Keyframe
-from .trajectory import Trajectory, poses_from_list
+from aceslam.config import SlamConfig
+from aceslam.errors import AceSlamError, InputError
+from aceslam.features.extractors import FrameFeatures
+from aceslam.reloc.ransac import RelocResult
+from aceslam.slam.runner import Mailbox
+from aceslam.slam.system import AceSlam, FrameResult, Keyframe
+from aceslam.io.trajectory import Trajectory, poses_from_list
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +137,7 @@ def warm_up(config: SlamConfig, descriptor_dim: int, device: torch.device, num_f
 class LiveSlam:
     """ACE-SLAM on frames pushed one at a time, with its own tracking/mapping thread.
 
-    ``config`` as for :func:`aceslam.runner.run_slam` (its ``mode`` is ignored: always real time);
+    ``config`` as for :func:`aceslam.slam.runner.run_slam` (its ``mode`` is ignored: always real time);
     ``on_result`` is called on the mapping thread with each inserted frame's result.
     """
 

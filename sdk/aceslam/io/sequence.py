@@ -6,8 +6,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from .camera import Intrinsics, RGBDFrame
-from .trajectory import Trajectory
+from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.io.trajectory import Trajectory
 
 
 class RGBDSequence(ABC):

@@ -16,7 +16,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .config import HeadConfig
+from aceslam.config import HeadConfig
 
 
 class SceneHead(nn.Module):

@@ -13,10 +13,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .fileio import atomic_write_bytes  # noqa: F401  (re-exported: writers import it from here)
-from .errors import InputError
-from .evaluation import ate_rmse
-from .trajectory import Trajectory
+from aceslam.fileio import atomic_write_bytes  # noqa: F401  (re-exported: writers import it from here)
+from aceslam.errors import InputError
+from aceslam.eval.ate import ate_rmse
+from aceslam.io.trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
 

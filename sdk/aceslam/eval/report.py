@@ -10,13 +10,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .config import MappingConfig
-from .errors import InputError
-from .evaluation import ate_rmse
-from .outputs import atomic_write_bytes, plot_trajectory_png, write_ply
-from .runner import SlamRun
-from .sequence import RGBDSequence
-from .trajectory import Trajectory, write_tum_trajectory
+from aceslam.config import MappingConfig
+from aceslam.errors import InputError
+from aceslam.eval.ate import ate_rmse
+from aceslam.eval.outputs import atomic_write_bytes, plot_trajectory_png, write_ply
+from aceslam.slam.runner import SlamRun
+from aceslam.io.sequence import RGBDSequence
+from aceslam.io.trajectory import Trajectory, write_tum_trajectory
 
 log = logging.getLogger(__name__)
 

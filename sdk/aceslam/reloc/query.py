@@ -11,9 +11,9 @@ import numpy as np
 import torch
 from aceslam_client.wire import MAX_FEATURES, encode_rgb_query, encode_rgbd_query
 
-from .camera import Intrinsics, RGBDFrame
-from .errors import InputError
-from .features import FeatureExtractor, FrameFeatures
+from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.errors import InputError
+from aceslam.features.extractors import FeatureExtractor, FrameFeatures
 
 
 def _subset(n: int, max_features: int, seed: int) -> np.ndarray | None:

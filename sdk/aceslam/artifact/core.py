@@ -42,10 +42,10 @@ import torch
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
-from . import __version__
-from .config import HEAD_KINDS, HeadConfig
-from .fileio import atomic_write_bytes, read_bounded
-from .errors import (
+from aceslam import __version__
+from aceslam.config import HEAD_KINDS, HeadConfig
+from aceslam.fileio import atomic_write_bytes, read_bounded
+from aceslam.errors import (
     ArtifactBadHeaderError,
     ArtifactBadMagicError,
     ArtifactBadSignatureError,
@@ -65,8 +65,8 @@ from .errors import (
     ExtractorMismatchError,
     InputError,
 )
-from .heads import SceneHead, build_head
-from .keys import key_id as _key_id
+from aceslam.reloc.heads import SceneHead, build_head
+from aceslam.artifact.keys import key_id as _key_id
 
 MAGIC = b"ACEMAP\x00\x01"
 FORMAT_VERSION = 1
@@ -260,7 +260,7 @@ def build_artifact(
 ) -> MapArtifact:
     """Snapshot a trained head into an artifact (fp16 weights and buffers, on the CPU).
 
-    ``keyframe_poses`` (off by default): a :class:`~aceslam.trajectory.Trajectory`, or an iterable
+    ``keyframe_poses`` (off by default): a :class:`~aceslam.io.trajectory.Trajectory`, or an iterable
     of ``(t, world_from_cam 4×4)`` pairs, ``{"t", "world_from_cam"}`` dicts or
     :class:`KeyframePose`. ``training_stats``: a flat dict of numbers (frames, keyframes,
     map_steps, samples, ...). Raises :class:`ArtifactNonFiniteError` when a weight is NaN/inf
@@ -726,7 +726,7 @@ def _check_trusted(trusted_keys: Mapping[str, Ed25519PublicKey] | None) -> Mappi
     if trusted_keys is None:
         return {}
     if not isinstance(trusted_keys, Mapping):
-        raise TypeError("trusted_keys must be a mapping {key_id: Ed25519PublicKey} (see aceslam.keys.load_trusted_keys)")
+        raise TypeError("trusted_keys must be a mapping {key_id: Ed25519PublicKey} (see aceslam.artifact.keys.load_trusted_keys)")
     for k, v in trusted_keys.items():
         if not isinstance(v, Ed25519PublicKey):
             raise TypeError(f"trusted key {k!r} is a {type(v).__name__}, not an Ed25519PublicKey")

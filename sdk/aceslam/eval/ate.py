@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
-from .geometry import umeyama
-from .trajectory import Trajectory
+from aceslam.errors import InputError
+from aceslam.geometry import umeyama
+from aceslam.io.trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
 

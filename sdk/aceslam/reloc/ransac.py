@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .config import RansacConfig
-from .geometry import kabsch_batched, ray_weighted_refine
+from aceslam.config import RansacConfig
+from aceslam.geometry import kabsch_batched, ray_weighted_refine
 
 
 @dataclass(frozen=True)

@@ -26,10 +26,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .camera import Intrinsics, RGBDFrame
-from .config import FeatureConfig
-from .errors import FeatureError, InputError
-from .timing import StageTimer
+from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.config import FeatureConfig
+from aceslam.errors import FeatureError, InputError
+from aceslam.timing import StageTimer
 
 log = logging.getLogger(__name__)
 

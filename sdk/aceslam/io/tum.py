@@ -22,10 +22,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .camera import Intrinsics, RGBDFrame
-from .errors import InputError, SequenceError
-from .sequence import RGBDSequence
-from .trajectory import Trajectory, associate, read_tum_trajectory, write_tum_trajectory
+from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.errors import InputError, SequenceError
+from aceslam.io.sequence import RGBDSequence
+from aceslam.io.trajectory import Trajectory, associate, read_tum_trajectory, write_tum_trajectory
 
 logger = logging.getLogger(__name__)
 

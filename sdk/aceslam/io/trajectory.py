@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
-from .geometry import make_pose, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from aceslam.errors import InputError
+from aceslam.geometry import make_pose, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,10 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from .camera import Intrinsics, RGBDFrame
-from .errors import ConfigError, InputError
-from .sequence import RGBDSequence
-from .trajectory import Trajectory
+from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.errors import ConfigError, InputError
+from aceslam.io.sequence import RGBDSequence
+from aceslam.io.trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
 

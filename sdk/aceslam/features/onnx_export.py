@@ -25,10 +25,10 @@ from pathlib import Path
 
 import torch
 
-from .config import FeatureConfig
-from .errors import FeatureError, InputError
-from .features import FeatureExtractor, build_extractor
-from .fileio import atomic_write_bytes
+from aceslam.config import FeatureConfig
+from aceslam.errors import FeatureError, InputError
+from aceslam.features.extractors import FeatureExtractor, build_extractor
+from aceslam.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 

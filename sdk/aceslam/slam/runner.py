@@ -22,15 +22,15 @@ from typing import Callable, Iterator
 import numpy as np
 import torch
 
-from .config import SlamConfig
-from .device import resolve_device
-from .errors import SequenceError
-from .features import FeatureExtractor, FrameFeatures, build_extractor
-from .ransac import RelocResult
-from .sequence import RGBDSequence
-from .slam import AceSlam, FrameResult, Keyframe
-from .timing import StageTimer
-from .trajectory import Trajectory, poses_from_list
+from aceslam.config import SlamConfig
+from aceslam.device import resolve_device
+from aceslam.errors import SequenceError
+from aceslam.features.extractors import FeatureExtractor, FrameFeatures, build_extractor
+from aceslam.reloc.ransac import RelocResult
+from aceslam.io.sequence import RGBDSequence
+from aceslam.slam.system import AceSlam, FrameResult, Keyframe
+from aceslam.timing import StageTimer
+from aceslam.io.trajectory import Trajectory, poses_from_list
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ class Mailbox:
     """One-slot handover of frames to the tracking/mapping thread.
 
     A newer item replaces an unconsumed one (counted in ``replaced``: a skipped frame). Used by
-    the real-time runner and by :mod:`aceslam.live`.
+    the real-time runner and by :mod:`aceslam.slam.live`.
     """
 
     def __init__(self) -> None:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputError
+from aceslam.errors import InputError
 
 
 @dataclass(frozen=True)

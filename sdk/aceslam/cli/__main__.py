@@ -1,0 +1,3 @@
+from aceslam.cli.app import main
+
+raise SystemExit(main())
