@@ -33,7 +33,7 @@ class ConfigError(InputError):
     code = "bad_config"
 
 
-class FeatureError(AceSlamError):
+class ExtractorError(AceSlamError):
     """The feature extractor cannot be built or run (e.g. missing user-supplied weights)."""
 
     code = "feature_error"

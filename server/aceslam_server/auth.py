@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from fastapi import Request
 
-from .errors import ApiError
+from .errors import ProblemError
 from .storage import Storage
 
 SCOPES = frozenset({"maps:write", "maps:read", "localize", "sessions"})
@@ -58,14 +58,14 @@ def _bearer(request: Request) -> str:
     scheme, _, token = header.partition(" ")
     token = token.strip()
     if scheme.lower() != "bearer" or not token or len(token) > _MAX_KEY_CHARS:
-        raise ApiError(401, "unauthorized", "send 'Authorization: Bearer <api key>'", {"WWW-Authenticate": "Bearer"})
+        raise ProblemError(401, "unauthorized", "send 'Authorization: Bearer <api key>'", {"WWW-Authenticate": "Bearer"})
     return token
 
 
 def authenticate(request: Request, storage: Storage) -> Principal:
     record = storage.lookup_key(hash_key(_bearer(request)))
     if record is None:
-        raise ApiError(401, "unauthorized", "unknown or revoked API key", {"WWW-Authenticate": "Bearer"})
+        raise ProblemError(401, "unauthorized", "unknown or revoked API key", {"WWW-Authenticate": "Bearer"})
     return Principal(record.tenant_id, record.tenant, record.scopes)
 
 
@@ -77,7 +77,7 @@ def require(scope: str):
     def dependency(request: Request) -> Principal:
         principal = authenticate(request, request.app.state.services.storage)
         if scope not in principal.scopes:
-            raise ApiError(403, "forbidden", f"this API key lacks the {scope!r} scope")
+            raise ProblemError(403, "forbidden", f"this API key lacks the {scope!r} scope")
         return principal
 
     return dependency

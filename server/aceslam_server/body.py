@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from fastapi import Request
 
-from .errors import ApiError
+from .errors import ProblemError
 
 
-def _too_large(limit: int) -> ApiError:
-    return ApiError(413, "payload_too_large", f"request body exceeds the {limit}-byte limit")
+def _too_large(limit: int) -> ProblemError:
+    return ProblemError(413, "payload_too_large", f"request body exceeds the {limit}-byte limit")
 
 
 async def read_limited(request: Request, limit: int) -> bytes:
@@ -19,7 +19,7 @@ async def read_limited(request: Request, limit: int) -> bytes:
     declared = request.headers.get("content-length")
     if declared is not None:
         if not declared.isdigit():
-            raise ApiError(400, "bad_content_length", "Content-Length must be a decimal byte count")
+            raise ProblemError(400, "bad_content_length", "Content-Length must be a decimal byte count")
         if int(declared) > limit:
             raise _too_large(limit)
     buf = bytearray()

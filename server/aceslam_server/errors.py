@@ -1,6 +1,6 @@
 """Every error the API returns: ``application/problem+json`` ``{type, title, status, detail, code}``.
 
-The one place where failures become HTTP statuses: :class:`ApiError` (raised by the server
+The one place where failures become HTTP statuses: :class:`ProblemError` (raised by the server
 itself), the SDK's :class:`~aceslam.errors.AceSlamError` tree (by class, most specific first),
 the wire decoder's :class:`~aceslam_client.wire.WireError` (by code), FastAPI's request
 validation errors, Starlette's HTTP errors (unknown route, wrong method) and, last, a catch-all
@@ -25,7 +25,7 @@ PROBLEM_JSON = "application/problem+json"
 TYPE_BASE = "https://aceslam.dev/problems/"
 
 
-class ApiError(Exception):
+class ProblemError(Exception):
     """An error the server raises on purpose, with its HTTP status and stable code."""
 
     def __init__(self, status: int, code: str, detail: str = "", headers: dict[str, str] | None = None) -> None:
@@ -87,8 +87,8 @@ def _validation_detail(exc: RequestValidationError) -> tuple[str, list[dict]]:
 def install_handlers(app: FastAPI) -> None:
     """Register the handlers that turn every exception into problem+json."""
 
-    @app.exception_handler(ApiError)
-    async def _api(_: Request, exc: ApiError) -> JSONResponse:
+    @app.exception_handler(ProblemError)
+    async def _api(_: Request, exc: ProblemError) -> JSONResponse:
         return problem(exc.status, exc.code, exc.detail, exc.headers)
 
     @app.exception_handler(WireError)

@@ -26,7 +26,7 @@ from aceslam_client.models import ExtractorInfo, ExtractorList
 from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi import Path as PathParam
 
-from .errors import ApiError
+from .errors import ProblemError
 from .routes import _problems
 
 log = logging.getLogger(__name__)
@@ -53,7 +53,7 @@ class ExtractorStore:
     def info(self, extractor_id: str) -> ExtractorInfo:
         """The model's info, exporting it first when needed (blocking: seconds on first use)."""
         if extractor_id not in EXPORTABLE:
-            raise ApiError(404, "extractor_not_found", f"this server serves {sorted(EXPORTABLE)}, not {extractor_id!r}")
+            raise ProblemError(404, "extractor_not_found", f"this server serves {sorted(EXPORTABLE)}, not {extractor_id!r}")
         with self._lock:
             if extractor_id not in self._infos:
                 self._infos[extractor_id] = self._load(extractor_id) or self._export(extractor_id)
@@ -85,7 +85,7 @@ class ExtractorStore:
             os.replace(Path(tmp) / f"{extractor_id}.json", self.folder / f"{extractor_id}.json")
         info = self._load(extractor_id)
         if info is None:
-            raise ApiError(500, "extractor_export_failed", "the extractor model could not be exported")
+            raise ProblemError(500, "extractor_export_failed", "the extractor model could not be exported")
         log.info("exported extractor %s (%d bytes, sha256 %s)", extractor_id, info.size_bytes, info.onnx_sha256)
         return info
 

@@ -24,7 +24,7 @@ from aceslam_client.wire import KIND_RGBD, LocalizeResponse, MapInfo, Timings, d
 from .auth import Principal
 from .batching import HeadBatcher
 from .compute import LoadedMap, Localizer, MapCache, MapKey, Outcome
-from .errors import ApiError
+from .errors import ProblemError
 from .metrics import Metrics
 from .settings import Settings
 from .storage import MapExistsError, MapRecord, Storage
@@ -56,9 +56,9 @@ def to_map_info(record: MapRecord) -> MapInfo:
     )
 
 
-def _not_found(map_id: str) -> ApiError:
+def _not_found(map_id: str) -> ProblemError:
     # the same answer whether the map does not exist or belongs to another tenant
-    return ApiError(404, "map_not_found", f"no map {map_id!r} for this tenant")
+    return ProblemError(404, "map_not_found", f"no map {map_id!r} for this tenant")
 
 
 class Services:
@@ -116,7 +116,7 @@ class Services:
         try:
             record = await self._io(self.storage.add_map, principal.tenant_id, artifact.map_id, data, sha, map_info_dict(artifact))
         except MapExistsError:
-            raise ApiError(409, "map_exists", f"map {artifact.map_id} is already registered") from None
+            raise ProblemError(409, "map_exists", f"map {artifact.map_id} is already registered") from None
         log.info("map %s registered (%d bytes, signer %s)", artifact.map_id, len(data), artifact.signer_key_id)
         return record
 
@@ -142,7 +142,7 @@ class Services:
         decode_ms = (time.perf_counter() - t0) * 1000
         dim = int(record.info["extractor"]["descriptor_dim"])
         if query.descriptor_dim != dim:
-            raise ApiError(
+            raise ProblemError(
                 422, "descriptor_dim_mismatch",
                 f"{query.descriptor_dim}-d descriptors sent, map {map_id} was built from {dim}-d "
                 f"{record.info['extractor']['id']} descriptors",

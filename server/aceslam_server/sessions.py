@@ -48,7 +48,7 @@ from fastapi import APIRouter, FastAPI, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
 from .auth import Principal, authenticate
-from .errors import WIRE_STATUS, ApiError
+from .errors import WIRE_STATUS, ProblemError
 from .service import Services
 from .settings import Settings
 
@@ -283,7 +283,7 @@ class _Session:
             record = await self.manager.services.upload(self.principal, data)
         except AceSlamError as e:
             raise SessionFailure(500, e.code, "the map could not be built") from None
-        except ApiError as e:
+        except ProblemError as e:
             raise SessionFailure(e.status, e.code, e.detail) from None
         log.info("session %s registered map %s (%d keyframes)", self.id, record.map_id, len(summary.system.keyframes))
         poses = [
@@ -309,7 +309,7 @@ async def _fail(ws: WebSocket, status: int, code: str, detail: str) -> None:
 def _principal(ws: WebSocket, manager: SessionManager) -> Principal:
     try:
         principal = authenticate(ws, manager.services.storage)  # reads the handshake's Authorization header
-    except ApiError as e:
+    except ProblemError as e:
         raise SessionFailure(e.status, e.code, e.detail) from None
     if "sessions" not in principal.scopes:
         raise SessionFailure(403, "forbidden", "this API key lacks the 'sessions' scope")

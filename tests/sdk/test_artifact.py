@@ -25,7 +25,7 @@ from aceslam.artifact.core import (
     MAGIC,
     MAX_FILE_BYTES,
     MAX_HEADER_BYTES,
-    KeyframePose,
+    KeyframeRecord,
     MapArtifact,
     build_artifact,
     check_extractor,
@@ -150,7 +150,7 @@ def test_keyframe_poses_only_when_asked() -> None:
     poses = [(0.5 * i, np.eye(4) + 0.01 * i) for i in range(5)]
     art = make_artifact(keyframe_poses=poses)
     loaded = parse(serialize(art, KEY), TRUSTED)
-    assert len(loaded.keyframe_poses) == 5 and isinstance(loaded.keyframe_poses[2], KeyframePose)
+    assert len(loaded.keyframe_poses) == 5 and isinstance(loaded.keyframe_poses[2], KeyframeRecord)
     np.testing.assert_array_equal(loaded.keyframe_poses[3].matrix(), poses[3][1])
     assert loaded.keyframe_poses[4].t == 2.0
     assert b"keyframe_poses" not in serialize(make_artifact(), KEY)

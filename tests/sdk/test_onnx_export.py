@@ -85,8 +85,8 @@ def test_export_refuses_untrusted_map(exported, tmp_path, capsys):
 
 
 def test_sparse_extractor_export_is_a_clear_error():
-    from aceslam.errors import FeatureError
+    from aceslam.errors import ExtractorError
     from aceslam.features.onnx_export import export_extractor_bytes
 
-    with pytest.raises(FeatureError, match="dense extractors"):
+    with pytest.raises(ExtractorError, match="dense extractors"):
         export_extractor_bytes(build_extractor(FeatureConfig(kind="xfeat-sparse"), torch.device("cpu")))

@@ -109,7 +109,7 @@ _U64 = struct.Struct("<Q")
 
 
 @dataclass(frozen=True)
-class ExtractorInfo:
+class ExtractorIdentity:
     """The feature extractor a map was trained with."""
 
     id: str
@@ -126,7 +126,7 @@ class Bounds:
 
 
 @dataclass(frozen=True)
-class KeyframePose:
+class KeyframeRecord:
     """A keyframe's timestamp (seconds) and ``world_from_cam`` (4×4, row-major, 16 floats)."""
 
     t: float
@@ -148,12 +148,12 @@ class MapArtifact:
     map_id: str
     created_utc: str
     producer: str
-    extractor: ExtractorInfo
+    extractor: ExtractorIdentity
     head: HeadConfig
     bounds: Bounds
     training_stats: Mapping[str, int | float]
     state_dict: Mapping[str, torch.Tensor] = field(repr=False)
-    keyframe_poses: tuple[KeyframePose, ...] | None = None
+    keyframe_poses: tuple[KeyframeRecord, ...] | None = None
     signer_key_id: str | None = None
     signature_verified: bool = False
 
@@ -226,14 +226,14 @@ def _number(value: Any, what: str) -> int | float:
     return int(value) if isinstance(value, int) else float(value)
 
 
-def _normalise_poses(keyframe_poses: Any) -> tuple[KeyframePose, ...]:
+def _normalise_poses(keyframe_poses: Any) -> tuple[KeyframeRecord, ...]:
     if hasattr(keyframe_poses, "timestamps_F") and hasattr(keyframe_poses, "world_from_cam_F44"):
         items: Iterable[Any] = zip(keyframe_poses.timestamps_F, keyframe_poses.world_from_cam_F44)
     else:
         items = keyframe_poses
     out = []
     for i, item in enumerate(items):
-        if isinstance(item, KeyframePose):
+        if isinstance(item, KeyframeRecord):
             t, pose = item.t, item.world_from_cam
         elif isinstance(item, Mapping):
             t, pose = item["t"], item["world_from_cam"]
@@ -243,7 +243,7 @@ def _normalise_poses(keyframe_poses: Any) -> tuple[KeyframePose, ...]:
         if flat.numel() != 16:
             raise InputError(f"keyframe pose {i} must be a 4x4 matrix (16 numbers), got {flat.numel()} numbers")
         values = tuple(_number(float(v), f"keyframe pose {i}") for v in flat.tolist())
-        out.append(KeyframePose(t=float(_number(t, f"keyframe {i} timestamp")), world_from_cam=values))
+        out.append(KeyframeRecord(t=float(_number(t, f"keyframe {i} timestamp")), world_from_cam=values))
     return tuple(out)
 
 
@@ -262,7 +262,7 @@ def build_artifact(
 
     ``keyframe_poses`` (off by default): a :class:`~aceslam.io.trajectory.Trajectory`, or an iterable
     of ``(t, world_from_cam 4×4)`` pairs, ``{"t", "world_from_cam"}`` dicts or
-    :class:`KeyframePose`. ``training_stats``: a flat dict of numbers (frames, keyframes,
+    :class:`KeyframeRecord`. ``training_stats``: a flat dict of numbers (frames, keyframes,
     map_steps, samples, ...). Raises :class:`ArtifactNonFiniteError` when a weight is NaN/inf
     or overflows fp16.
     """
@@ -318,7 +318,7 @@ def build_artifact(
         map_id=map_id or str(uuid.uuid4()),
         created_utc=created_utc or _now_utc(),
         producer=f"aceslam {__version__}",
-        extractor=ExtractorInfo(id=extractor_id, weights_sha256=extractor_sha256, descriptor_dim=int(descriptor_dim)),
+        extractor=ExtractorIdentity(id=extractor_id, weights_sha256=extractor_sha256, descriptor_dim=int(descriptor_dim)),
         head=cfg,
         bounds=Bounds(centre_3=centre, half_extent_m=half_extent),  # type: ignore[arg-type]
         training_stats=stats,
@@ -583,7 +583,7 @@ def _read_header_fields(h: Mapping[str, Any]) -> dict[str, Any]:
     producer = _h_str(h, "producer")
 
     ex = _h_dict(h, "extractor", ("id", "weights_sha256", "descriptor_dim"))
-    extractor = ExtractorInfo(
+    extractor = ExtractorIdentity(
         id=_h_str(ex, "id", "extractor."),
         weights_sha256=_h_str(ex, "weights_sha256", "extractor."),
         descriptor_dim=_h_int(ex, "descriptor_dim", 1, _MAX_DESCRIPTOR_DIM, "extractor."),
@@ -636,7 +636,7 @@ def _read_header_fields(h: Mapping[str, Any]) -> dict[str, Any]:
             if not isinstance(m, list) or len(m) != 16:
                 raise _bad("keyframe_poses[].world_from_cam must be 16 numbers (4x4 row-major)")
             out.append(
-                KeyframePose(
+                KeyframeRecord(
                     t=_h_float(item["t"], "keyframe_poses[].t"),
                     world_from_cam=tuple(_h_float(v, "keyframe_poses[].world_from_cam") for v in m),
                 )

@@ -17,7 +17,7 @@ from aceslam.artifact.core import MapArtifact, build_artifact, check_extractor, 
 from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.config import QUERY_REFINE_ITERATIONS, FeatureConfig, RansacConfig
 from aceslam.device import resolve_device
-from aceslam.features.extractors import FeatureExtractor, FrameFeatures, build_extractor
+from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.artifact.keys import default_user_key, load_private_key, load_trusted_keys
 from aceslam.reloc.ransac import RelocResult, ransac_pose
 
@@ -73,13 +73,13 @@ class SceneMap:
         self.feature_config = feature_config or FeatureConfig(kind=kind or "xfeat", scale=scale)
         self.ransac = ransac or RansacConfig(refine_iterations=QUERY_REFINE_ITERATIONS)
         self.generator = torch.Generator().manual_seed(seed)
-        self._extractor: FeatureExtractor | None = None
+        self._extractor: Extractor | None = None
 
     @property
     def map_id(self) -> str:
         return self.artifact.map_id
 
-    def extractor(self) -> FeatureExtractor:
+    def extractor(self) -> Extractor:
         """The extractor the map was built with (checked against the map's id and weights hash)."""
         if self._extractor is None:
             ex = build_extractor(self.feature_config, self.device)

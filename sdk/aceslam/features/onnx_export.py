@@ -26,8 +26,8 @@ from pathlib import Path
 import torch
 
 from aceslam.config import FeatureConfig
-from aceslam.errors import FeatureError, InputError
-from aceslam.features.extractors import FeatureExtractor, build_extractor
+from aceslam.errors import ExtractorError, InputError
+from aceslam.features.extractors import Extractor, build_extractor
 from aceslam.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -63,7 +63,7 @@ class ExtractorModelInfo:
 class _DescriptorMapModule(torch.nn.Module):
     """Wraps an extractor's ``descriptor_map`` so the exporter sees one forward()."""
 
-    def __init__(self, extractor: FeatureExtractor) -> None:
+    def __init__(self, extractor: Extractor) -> None:
         super().__init__()
         self.extractor = extractor
         self.net = extractor.net  # registers the weights as a submodule
@@ -89,10 +89,10 @@ def _onnx_bytes(module: torch.nn.Module, example: torch.Tensor, names: tuple[str
     return sink.getvalue()
 
 
-def export_extractor_bytes(extractor: FeatureExtractor) -> bytes:
+def export_extractor_bytes(extractor: Extractor) -> bytes:
     """The ONNX model of a dense extractor's ``descriptor_map`` (see module docstring)."""
     if not hasattr(extractor, "descriptor_map"):
-        raise FeatureError(
+        raise ExtractorError(
             f"ONNX export supports dense extractors (xfeat-dense, ace-encoder), not {extractor.extractor_id!r}"
         )
     module = _DescriptorMapModule(extractor).eval().cpu()

@@ -13,7 +13,7 @@ from aceslam_client.wire import MAX_FEATURES, encode_rgb_query, encode_rgbd_quer
 
 from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.errors import InputError
-from aceslam.features.extractors import FeatureExtractor, FrameFeatures
+from aceslam.features.extractors import Extractor, FrameFeatures
 
 
 def _subset(n: int, max_features: int, seed: int) -> np.ndarray | None:
@@ -60,7 +60,7 @@ def features_to_query(
 
 
 def frame_to_query(
-    extractor: FeatureExtractor,
+    extractor: Extractor,
     frame: RGBDFrame,
     intrinsics: Intrinsics,
     *,

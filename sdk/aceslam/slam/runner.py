@@ -25,7 +25,7 @@ import torch
 from aceslam.config import SlamConfig
 from aceslam.device import resolve_device
 from aceslam.errors import SequenceError
-from aceslam.features.extractors import FeatureExtractor, FrameFeatures, build_extractor
+from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.reloc.ransac import RelocResult
 from aceslam.io.sequence import RGBDSequence
 from aceslam.slam.system import AceSlam, FrameResult, Keyframe
@@ -44,7 +44,7 @@ class SlamRun:
     config: SlamConfig
     device: str
     system: AceSlam
-    extractor: FeatureExtractor
+    extractor: Extractor
     online: list[FrameResult]
     final: list[tuple[Keyframe, RelocResult]]
     frames_total: int
@@ -192,7 +192,7 @@ def run_slam(sequence: RGBDSequence, config: SlamConfig, progress: ProgressFn | 
     )
 
 
-def _extract(sequence: RGBDSequence, extractor: FeatureExtractor, i: int, timer: StageTimer) -> FrameFeatures:
+def _extract(sequence: RGBDSequence, extractor: Extractor, i: int, timer: StageTimer) -> FrameFeatures:
     with timer.stage("decode"):
         frame = sequence.frame(i)
     with timer.stage("features"):
