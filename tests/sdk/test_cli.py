@@ -121,7 +121,7 @@ def test_bad_max_frames(small_tum, tmp_path, capsys):
 
 def test_console_script_reports_errors_without_traceback(tmp_path):
     p = subprocess.run(
-        [sys.executable, "-m", "aceslam.cli.app", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
+        [sys.executable, "-m", "aceslam.cli", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
         capture_output=True, text=True, timeout=120,
     )
     assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.startswith("error:")
