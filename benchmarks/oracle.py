@@ -1,9 +1,10 @@
 """How much of the error is tracking drift? Train the map on ground-truth keyframe poses.
 
-Runs the offline loop (every frame, the preset's cycles per frame) with one change: every
-keyframe's pose is its ground truth and window relocalization only refreshes inlier ratios. The
-final keyframes are then relocalized against the map as in a normal run. The keyframe ATE of this
-"oracle" is what the map and the relocalizer alone allow; a normal run's excess is tracking drift.
+Runs the offline loop (every frame, the preset's cycles per frame) with one change, injected as
+the run's pose source: every keyframe's pose is its ground truth and window relocalization only
+refreshes inlier ratios. The map is finalized and the keyframes relocalized as in a normal run.
+The keyframe ATE of this "oracle" is what the map and the relocalizer alone allow; a normal
+run's excess is tracking drift.
 
     python benchmarks/oracle.py [--sequence tum_fr1_rpy|bonn_crowd_head|synthetic-static] [--max-frames N] [--seed N]
 """
@@ -11,7 +12,6 @@ final keyframes are then relocalized against the map as in a normal run. The key
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -20,46 +20,27 @@ import numpy as np
 # benchmarks/profile.py must not shadow the stdlib module torch imports
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from aceslam.device import resolve_device
 from aceslam.eval.ate import ate_rmse
-from aceslam.features.extractors import build_extractor
 from aceslam.geometry import invert_pose
 from aceslam.presets import preset_config
-from aceslam.slam.runner import keyframe_trajectory, run_slam
-from aceslam.slam.system import AceSlam
+from aceslam.slam.runner import run_slam
 from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.tum import TumSequence
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
-class GroundTruthPosesSlam(AceSlam):
-    """AceSlam whose keyframe poses are the ground truth (expressed in the first frame's frame)."""
+class GroundTruthPoses:
+    """A pose source (:class:`aceslam.slam.system.PoseSource`): every usable frame keeps its
+    ground-truth pose, expressed in the first frame's frame; window relocalization refreshes λ only."""
 
-    def __init__(self, *args, pose_at, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._pose_at = pose_at  # timestamp -> world_from_cam (4x4)
-        self._in_cycle = False
+    moves_poses = False
 
-    def insert(self, feats):
-        result = super().insert(feats)
-        for frame in (self.latest, self.keyframes[-1]):
-            if frame is not None and frame.features is feats:
-                frame.world_from_cam = self._pose_at(feats.timestamp)
-        return result
+    def __init__(self, gt) -> None:
+        self._pose_at = ground_truth_lookup(gt)
 
-    def relocalize(self, feats, prior_world_from_cam=None, generator=None, **kwargs):
-        r = super().relocalize(feats, prior_world_from_cam, generator, **kwargs)
-        if self._in_cycle:  # keep the pose, refresh λ
-            return dataclasses.replace(r, world_from_cam=prior_world_from_cam.copy(), success=True)
-        return r
-
-    def cycle(self) -> None:
-        self._in_cycle = True
-        try:
-            super().cycle()
-        finally:
-            self._in_cycle = False
+    def pose(self, feats, tracked_world_from_cam: np.ndarray) -> np.ndarray:
+        return self._pose_at(feats.timestamp)
 
 
 def ground_truth_lookup(gt):
@@ -76,16 +57,9 @@ def ground_truth_lookup(gt):
 
 
 def run_oracle(seq, cfg) -> float:
-    device = resolve_device(cfg.device)
-    extractor = build_extractor(cfg.features, device)
-    system = GroundTruthPosesSlam(cfg, extractor.descriptor_dim, device, pose_at=ground_truth_lookup(seq.ground_truth))
-    for i in range(len(seq)):
-        system.insert(extractor.extract(seq.frame(i), seq.intrinsics))
-        for _ in range(cfg.mapping.offline_cycles_per_frame):
-            system.cycle()
-    if cfg.mapping.final_steps > 0:  # as run_slam does
-        system.finalize()
-    return ate_rmse(seq.ground_truth, keyframe_trajectory(system.final_keyframe_results())).rmse_m
+    """Keyframe ATE (m) of a run whose map trains on ground-truth poses (finalized as any run)."""
+    run = run_slam(seq, cfg, poses=GroundTruthPoses(seq.ground_truth))
+    return ate_rmse(seq.ground_truth, run.keyframe_trajectory).rmse_m
 
 
 def main() -> None:

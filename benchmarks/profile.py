@@ -67,7 +67,7 @@ def hardware() -> str:
 
 def profile_realtime(seq, preset_name: str, device: str) -> dict:
     # the real-time loop only: finalizing the map after the stream is not profiled here
-    config = preset_config(preset_name, device).with_overrides(mode="realtime", device=device, mapping={"final_steps": 0})
+    config = preset_config(preset_name, device).with_overrides(mode="realtime", device=device, finalize={"steps": 0})
     run = run_slam(seq, config)
     t = run.timer.summary()
     wall_ms = run.wall_s * 1000
@@ -104,7 +104,7 @@ def cycle_cost(num_frames: int, preset_name: str, device: str, tmp: Path, seed: 
     synth = SyntheticSequence(preset("sweep", num_frames=num_frames, seed=seed))
     seq = TumSequence(write_tum_sequence(synth, tmp / synth.name))
     # the real-time loop only: finalizing the map after the stream is not profiled here
-    config = preset_config(preset_name, device).with_overrides(mode="realtime", device=device, mapping={"final_steps": 0})
+    config = preset_config(preset_name, device).with_overrides(mode="realtime", device=device, finalize={"steps": 0})
     start = time.perf_counter()
     run = run_slam(seq, config)
     fps = (len(seq) - 1) / max(1e-9, float(seq.timestamps_F[-1] - seq.timestamps_F[0]))

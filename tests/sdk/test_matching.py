@@ -49,19 +49,19 @@ def test_dense_extractor_adds_subcell_tracking_keypoints_with_depth():
 def test_tracking_settings_out_of_range_are_config_errors():
     import pytest
 
-    from aceslam.config import MappingConfig, RansacConfig
+    from aceslam.config import MappingConfig, RansacConfig, TrackingConfig
     from aceslam.errors import ConfigError
 
     for make in (
         lambda: FeatureConfig(track_keypoints=-1),
-        lambda: MappingConfig(match_keyframes_back=0),
-        lambda: MappingConfig(match_min_similarity=1.5),
+        lambda: TrackingConfig(match_keyframes_back=0),
+        lambda: TrackingConfig(match_min_similarity=1.5),
         lambda: MappingConfig(anchor_ratio_points=0),
         lambda: RansacConfig(refine_threshold_m=-0.01),
     ):
         with pytest.raises(ConfigError):
             make()
-    assert MappingConfig(match_min_similarity=1.0).match_min_similarity == 1.0  # 1.0 = matching off
+    assert TrackingConfig(match_min_similarity=1.0).match_min_similarity == 1.0  # 1.0 = matching off
 
 
 def _tracked(points_K3: torch.Tensor, desc_KD: torch.Tensor, i: int):
@@ -76,7 +76,8 @@ def _tracked(points_K3: torch.Tensor, desc_KD: torch.Tensor, i: int):
 
 def test_consistency_check_drops_matches_that_an_older_keyframe_contradicts():
     from aceslam.config import SlamConfig
-    from aceslam.slam.system import AceSlam, Keyframe
+    from aceslam.slam.frames import Keyframe
+    from aceslam.slam.system import AceSlam
 
     g = torch.Generator().manual_seed(1)
     desc = F.normalize(torch.randn(100, 16, generator=g), dim=1)
@@ -89,10 +90,10 @@ def test_consistency_check_drops_matches_that_an_older_keyframe_contradicts():
     frame = Keyframe(_tracked(world, desc, 2), np.eye(4), 0.5, ref=ref, check=check)
 
     def correspondences(consistency_m: float, minimum: int = 30) -> torch.Tensor:
-        cfg = SlamConfig().with_overrides(mapping={"match_consistency_m": consistency_m, "match_consistency_min": minimum})
+        cfg = SlamConfig().with_overrides(tracking={"match_consistency_m": consistency_m, "match_consistency_min": minimum})
         system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
         frame.ref_matches = frame.check_matches = None
-        cam, world_k3 = system._reference_correspondences(frame)
+        cam, world_k3 = system.tracker._reference_correspondences(frame)
         assert torch.allclose(cam, world_k3)  # identity poses: every kept match is exact
         return cam
 

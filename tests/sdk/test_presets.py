@@ -10,13 +10,13 @@ def test_crowd_is_cpu_fast_that_always_waits():
     base, crowd = preset_config("cpu-fast", "cpu", "offline"), preset_config("crowd", "cpu", "offline")
     assert crowd.preset == "crowd" and crowd.mode == "offline"
     # the default waits only for a slow camera; crowd always
-    assert base.mapping.keyframe_wait_max_speed_mps == 0.2 and crowd.mapping.keyframe_wait_max_speed_mps == 0.0
-    assert base.mapping.keyframe_min_static_share == 0.7 and base.mapping.moving_map_check
+    assert base.keyframes.wait_max_speed_mps == 0.2 and crowd.keyframes.wait_max_speed_mps == 0.0
+    assert base.keyframes.min_static_share == 0.7 and base.moving.map_check
     # otherwise the same configuration
-    assert crowd.with_overrides(preset="cpu-fast", mapping={"keyframe_wait_max_speed_mps": 0.2}) == base
+    assert crowd.with_overrides(preset="cpu-fast", keyframes={"wait_max_speed_mps": 0.2}) == base
     # real time keeps the moving mask off, so the rule has nothing to act on
-    assert preset_config("crowd", "cpu", "realtime").mapping.moving_threshold_m == 0.0
-    assert preset_config("cpu-fast", "cpu", "realtime").mapping.moving_threshold_m == 0.0
+    assert preset_config("crowd", "cpu", "realtime").moving.threshold_m == 0.0
+    assert preset_config("cpu-fast", "cpu", "realtime").moving.threshold_m == 0.0
 
 
 def test_every_preset_builds_and_an_unknown_name_is_a_config_error():

@@ -6,9 +6,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from aceslam.config import MappingConfig
+from aceslam.config import KeyframeConfig
 from aceslam.eval.report import moving_content_summary
-from aceslam.slam.system import FrameResult
+from aceslam.slam.frames import FrameResult
 
 
 def _run(shares: list[float]) -> SimpleNamespace:
@@ -17,7 +17,7 @@ def _run(shares: list[float]) -> SimpleNamespace:
 
 
 def test_moving_content_summary_counts_frames_below_the_keyframe_rule_threshold() -> None:
-    threshold = MappingConfig().keyframe_min_static_share
+    threshold = KeyframeConfig().min_static_share
     shares = [1.0, 0.9, threshold - 0.01, 0.3, threshold]  # the threshold itself is not crowded
     m = moving_content_summary(_run(shares))
     assert m["crowded_threshold"] == threshold

@@ -36,7 +36,7 @@ def test_offline_slam_tracks_a_synthetic_sequence():
     # finalizing refits the map to every keyframe: it explains them better than right after the
     # last frame, and the evaluated trajectory is no worse than the paper's (measured 60 frames:
     # seed 0 λ 0.49 → 0.80)
-    assert run.extra["final_steps"] == SlamConfig().mapping.final_steps > 0
+    assert run.extra["final_steps"] == SlamConfig().finalize.steps > 0
     lam_before = np.mean([r.inlier_ratio for _, r in run.final_before_finalize])
     assert np.mean([r.inlier_ratio for _, r in run.final]) > lam_before + 0.05
     assert ate.rmse_m < ate_rmse(seq.ground_truth, run.keyframe_trajectory_before_finalize).rmse_m + 0.005
@@ -44,7 +44,7 @@ def test_offline_slam_tracks_a_synthetic_sequence():
 
 def test_offline_mode_is_deterministic_for_a_seed():
     seq = SyntheticSequence(preset("demo", num_frames=12, width=320, height=240, fx=262.5, fy=262.5))
-    cfg = _offline(seed=3, mapping={"bootstrap_steps": 10, "final_steps": 48})
+    cfg = _offline(seed=3, mapping={"bootstrap_steps": 10}, finalize={"steps": 48})
     a = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
     b = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
     assert np.array_equal(a, b)

@@ -8,6 +8,7 @@ import torch
 from aceslam.config import SlamConfig
 from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.ransac import RelocResult
+from aceslam.slam.mapper import Mapper
 from aceslam.slam.system import AceSlam
 
 
@@ -31,13 +32,13 @@ def _system(refine_global: bool, frames: int = 8) -> AceSlam:
     rng = np.random.default_rng(0)
     # tracking is not under test: every new frame localizes at the last pose
     # (tracking passes its hypotheses (P, 4, 4), the last pose last)
-    system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
+    system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
     for i in range(frames):
         system.insert(_frame(i, rng))
     # every relocalization "succeeds" with a pose 1 m away: any pose the cycle may move, moves
     moved = np.eye(4)
     moved[0, 3] = 1.0
-    system.relocalize = lambda feats, prior=None, generator=None, **kw: RelocResult(True, prior @ moved, 0.5, 32, 64)
+    system.tracker.relocalize = lambda feats, prior=None, generator=None, **kw: RelocResult(True, prior @ moved, 0.5, 32, 64)
     return system
 
 
@@ -61,7 +62,7 @@ def test_a_prepared_window_is_applied_without_relocalizing_again():
     assert system.prepare_window()
     assert not system.prepare_window()  # one waits already
     calls = []
-    system.relocalize = lambda feats, prior=None, generator=None, **kw: calls.append(1)
+    system.tracker.relocalize = lambda feats, prior=None, generator=None, **kw: calls.append(1)
     before = [kf.world_from_cam.copy() for kf in system.keyframes]
     system.cycle()
     assert calls == []
@@ -88,44 +89,47 @@ def test_realtime_run_with_and_without_window_preparation(async_window):
 
 def test_finalize_trains_every_keyframe_then_restores_the_learning_rate():
     system = _system(refine_global=False)
-    system.config = system.config.with_overrides(mapping={"final_steps": 40, "steps_per_cycle": 16})
+    mapper = system.mapper
+    mapper.config = mapper.config.with_overrides(mapping={"steps_per_cycle": 16}, finalize={"steps": 40})
     seen = []
-    system._sample = lambda frames, total: (seen.append(len(frames)), _real_sample(system, frames, total))[1]
+    mapper._sample = lambda frames, total: (seen.append(len(frames)), Mapper._sample(mapper, frames, total))[1]
     before = system.map_steps_done
     assert system.finalize() == 48  # whole cycles: 3 x 16
     assert system.map_steps_done - before == 48
     assert seen == [len(system.keyframes)] * 3  # every keyframe, every cycle
-    assert system.optimizer.param_groups[0]["lr"] == system.config.mapping.learning_rate
-    system.config = system.config.with_overrides(mapping={"final_steps": 0})
+    assert mapper.optimizer.param_groups[0]["lr"] == mapper.config.mapping.learning_rate
+    mapper.config = mapper.config.with_overrides(finalize={"steps": 0})
     assert system.finalize() == 0
-
-
-def _real_sample(system, frames, total):
-    return AceSlam._sample(system, frames, total)
 
 
 @pytest.mark.parametrize(
     "bad",
     [
-        {"final_steps": -1},
-        {"final_lr_ratio": 0.0},
-        {"final_lr_ratio": 1.5},
-        {"motion_model_max_gap_s": -0.1},
-        {"motion_model_max_ratio": 0.0},
-        {"moving_threshold_m": -0.1},
-        {"moving_radius_m": 0.0},
-        {"keyframe_min_static_share": -0.1},
-        {"keyframe_min_static_share": 1.5},
-        {"keyframe_max_wait_s": -1.0},
-        {"keyframe_wait_max_speed_mps": -0.1},
-        {"crowd_clear_s": -1.0},
+        {"finalize": {"steps": -1}},
+        {"finalize": {"lr_ratio": 0.0}},
+        {"finalize": {"lr_ratio": 1.5}},
+        {"tracking": {"motion_model_max_gap_s": -0.1}},
+        {"tracking": {"motion_model_max_ratio": 0.0}},
+        {"tracking": {"max_consecutive_failures": -1}},
+        {"moving": {"threshold_m": -0.1}},
+        {"moving": {"radius_m": 0.0}},
+        {"keyframes": {"min_static_share": -0.1}},
+        {"keyframes": {"min_static_share": 1.5}},
+        {"keyframes": {"max_wait_s": -1.0}},
+        {"keyframes": {"wait_max_speed_mps": -0.1}},
+        {"keyframes": {"crowd_clear_s": -1.0}},
+        {"mapping": {"loss": "l1"}},
     ],
 )
 def test_bad_finalize_and_motion_model_settings_are_config_errors(bad):
     from aceslam.errors import ConfigError
 
     with pytest.raises(ConfigError):
-        SlamConfig().with_overrides(mapping=bad)
+        SlamConfig().with_overrides(**bad)
+
+
+def _priors(system: AceSlam, timestamp: float) -> np.ndarray:
+    return system.tracker.priors(system.latest, system.previous, timestamp)
 
 
 def test_tracking_prior_predicts_at_constant_velocity_first_then_the_last_pose():
@@ -134,25 +138,25 @@ def test_tracking_prior_predicts_at_constant_velocity_first_then_the_last_pose()
     rng = np.random.default_rng(0)
     step = np.eye(4)
     step[:3, 3] = [0.02, 0.0, 0.01]  # 2 cm / 1 cm per 0.2 s frame
-    system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
+    system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
     for i in range(3):
         system.insert(_frame(i, rng))
     last = system.latest.world_from_cam
-    priors = system._tracking_priors(timestamp=system.latest.features.timestamp + 0.1)  # half an interval on
+    priors = _priors(system, system.latest.features.timestamp + 0.1)  # half an interval on
     assert priors.shape == (2, 4, 4) and np.array_equal(priors[1], last)
     assert np.allclose(priors[0][:3, 3], last[:3, 3] + [0.01, 0.0, 0.005])
     # frames too far apart in time for a velocity, or the model off: the last pose alone
     system.insert(dataclasses.replace(_frame(3, rng), timestamp=2.0))  # 1.6 s after the one before
-    assert system._tracking_priors(timestamp=2.2).shape == (1, 4, 4)
+    assert _priors(system, 2.2).shape == (1, 4, 4)
     # a timestamp that steps back predicts no backward motion: the prediction is the last pose
     system.insert(dataclasses.replace(_frame(4, rng), timestamp=2.2))
-    back = system._tracking_priors(timestamp=2.1)
+    back = _priors(system, 2.1)
     assert back.shape == (2, 4, 4) and np.allclose(back[0], back[1])
-    off = AceSlam(cfg.with_overrides(mapping={"motion_model_max_gap_s": 0.0}), descriptor_dim=8, device=torch.device("cpu"))
-    off.relocalize = system.relocalize
+    off = AceSlam(cfg.with_overrides(tracking={"motion_model_max_gap_s": 0.0}), descriptor_dim=8, device=torch.device("cpu"))
+    off.tracker.relocalize = system.tracker.relocalize
     for i in range(3):
         off.insert(_frame(i, rng))
-    assert off._tracking_priors(timestamp=0.5).shape == (1, 4, 4)
+    assert _priors(off, 0.5).shape == (1, 4, 4)
 
 
 def test_negative_ray_iterations_are_a_config_error():
@@ -165,7 +169,7 @@ def test_negative_ray_iterations_are_a_config_error():
 def test_masked_features_the_map_explains_are_static_again():
     """A feature flagged as moving whose map prediction lies within τ of its observed world
     point (at the frame's pose) is static after all; the others stay masked."""
-    from aceslam.slam.system import Keyframe
+    from aceslam.slam.frames import Keyframe
 
     system = AceSlam(SlamConfig(mode="offline"), descriptor_dim=8, device=torch.device("cpu"))
     feats = _frame(0, np.random.default_rng(0))
@@ -174,12 +178,12 @@ def test_masked_features_the_map_explains_are_static_again():
     observed = feats.points_cam_N3 + torch.tensor([0.5, -0.2, 1.0])
     predicted = observed.clone()
     predicted[1::2] += torch.tensor([0.0, 0.0, 0.3])  # odd features: the map has them 30 cm away
-    system.head = lambda desc: predicted[torch.cdist(desc, feats.descriptors_ND).argmin(1)]
+    system.moving.head = lambda desc: predicted[torch.cdist(desc, feats.descriptors_ND).argmin(1)]
     frame = Keyframe(feats, pose, 0.5)
     static = torch.ones(len(feats), dtype=torch.bool)
     static[:32] = False  # the first half flagged as moving
     frame.static_N = static.clone()
-    system._unmask_mapped(frame)
+    system.moving._unmask_mapped(frame)
     expected = static.clone()
     expected[0:32:2] = True  # flagged, but explained by the map
     assert torch.equal(frame.static_N, expected)
@@ -187,27 +191,27 @@ def test_masked_features_the_map_explains_are_static_again():
 
 
 def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
-    """With ``keyframe_min_static_share``, a frame whose static share is below it is no keyframe
-    until the last keyframe is older than ``keyframe_max_wait_s``; off (0), every frame past the
+    """With ``keyframes.min_static_share``, a frame whose static share is below it is no keyframe
+    until the last keyframe is older than ``keyframes.max_wait_s``; off (0), every frame past the
     keyframe interval is one."""
 
     def run(min_share):
         cfg = SlamConfig(mode="offline").with_overrides(
-            mapping={
-                "keyframe_min_static_share": min_share,
-                "keyframe_max_wait_s": 0.5,
-                "keyframe_wait_max_speed_mps": 0.0,  # always wait (the speed gate: the next test)
-                "bootstrap_steps": 1,
-            }
+            keyframes={
+                "min_static_share": min_share,
+                "max_wait_s": 0.5,
+                "wait_max_speed_mps": 0.0,  # always wait (the speed gate: the next test)
+            },
+            mapping={"bootstrap_steps": 1},
         )
         system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
-        system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
+        system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
 
         def half_moving(frame, posed):  # frames 2-9: half of the features on moving content
             if posed and 2 <= frame.features.index <= 9:
                 frame.static_N = torch.arange(len(frame.features)) % 2 == 0
 
-        system._mark_moving = half_moving
+        system.moving.mark = half_moving
         rng = np.random.default_rng(0)
         return [system.insert(_frame(i, rng)) for i in range(12)]  # 0.2 s apart
 
@@ -219,30 +223,26 @@ def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
 
 
 def test_a_view_filled_with_moving_content_waits_only_when_the_camera_was_slow():
-    """With ``keyframe_wait_max_speed_mps``, the wait applies only when the camera moved slower
+    """With ``keyframes.wait_max_speed_mps``, the wait applies only when the camera moved slower
     than that (measured when the view filled, from the clear frames before): a camera that is
     exploring keeps adding keyframes; a slow one waits as without it. A stretch that starts before
     the speed can be measured does not wait until it can."""
 
     def run(step_m, first, last):
         cfg = SlamConfig(mode="offline").with_overrides(
-            mapping={
-                "keyframe_min_static_share": 0.7,
-                "keyframe_max_wait_s": 0.5,
-                "keyframe_wait_max_speed_mps": 0.2,
-                "bootstrap_steps": 1,
-            }
+            keyframes={"min_static_share": 0.7, "max_wait_s": 0.5, "wait_max_speed_mps": 0.2},
+            mapping={"bootstrap_steps": 1},
         )
         system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
         step = np.eye(4)
         step[0, 3] = step_m  # per 0.2 s frame
-        system.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
+        system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
 
         def half_moving(frame, posed):  # frames first..last: half of the features on moving content
             if posed and first <= frame.features.index <= last:
                 frame.static_N = torch.arange(len(frame.features)) % 2 == 0
 
-        system._mark_moving = half_moving
+        system.moving.mark = half_moving
         rng = np.random.default_rng(0)
         return [r.index for r in (system.insert(_frame(i, rng)) for i in range(17)) if r.is_keyframe]
 

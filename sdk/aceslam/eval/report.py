@@ -10,7 +10,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from aceslam.config import MappingConfig
+from aceslam.config import KeyframeConfig
 from aceslam.errors import InputError
 from aceslam.eval.ate import ate_rmse
 from aceslam.eval.outputs import atomic_write_bytes, plot_trajectory_png, write_ply
@@ -114,7 +114,7 @@ def moving_content_summary(run: SlamRun) -> dict[str, Any]:
     on CPU, then every share is 1.0): the mean static share, and the share of frames whose static
     share is below the default keyframe rule's threshold (``crowded_frames``: how often moving content
     filled the view, not whether that hurt)."""
-    threshold = MappingConfig().keyframe_min_static_share  # fixed: comparable across configs
+    threshold = KeyframeConfig().min_static_share  # fixed: comparable across configs
     shares = np.array([r.static_share for r in run.online], dtype=np.float64)
     return {
         "mean_static_share": float(shares.mean()) if len(shares) else None,

@@ -20,7 +20,6 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import torch
@@ -28,18 +27,16 @@ import torch
 from aceslam.config import SlamConfig
 from aceslam.errors import AceSlamError, InputError
 from aceslam.features.extractors import FrameFeatures
-from aceslam.reloc.ransac import RelocResult
-from aceslam.slam.runner import Mailbox
-from aceslam.slam.system import AceSlam, FrameResult, Keyframe
 from aceslam.io.trajectory import Trajectory, poses_from_list
+from aceslam.reloc.ransac import RelocResult
+from aceslam.slam.frames import FrameResult, Keyframe, keyframe_trajectory
+from aceslam.slam.loop import Mailbox, ResultFn, SlamLoop
+from aceslam.slam.system import AceSlam
 
 log = logging.getLogger(__name__)
 
-ResultFn = Callable[[FrameResult], None]
 #: frames closer than the cap interval minus this (seconds) are skipped: 30 Hz stamps are inexact
 RATE_TOLERANCE_S = 0.005
-#: how long the idle thread waits for the first frame before checking again (seconds)
-_BOOTSTRAP_POLL_S = 0.01
 
 
 class LiveSlamError(AceSlamError):
@@ -73,10 +70,7 @@ class LiveSummary:
 
     @property
     def keyframe_trajectory(self) -> Trajectory:
-        return poses_from_list(
-            [kf.features.timestamp for kf, _ in self.final],
-            [r.world_from_cam if r.success else kf.world_from_cam for kf, r in self.final],
-        )
+        return keyframe_trajectory(self.final)
 
     @property
     def online_trajectory(self) -> Trajectory:
@@ -154,16 +148,15 @@ class LiveSlam:
         with torch.random.fork_rng(devices=[]):  # seeded head init without touching the process's RNG
             torch.manual_seed(config.seed)
             self.system = AceSlam(config, descriptor_dim, device)
-        self._on_result = on_result
+        self._loop = SlamLoop(self.system, on_result)
         self._mailbox = Mailbox()
-        self._online: list[FrameResult] = []
         self._error: BaseException | None = None
         self._last_taken_t = -np.inf
         self._min_interval = 1.0 / config.realtime_max_fps if config.realtime_max_fps > 0 else 0.0
         self._submitted = self._skipped_rate = self._skipped_empty = 0
         self._finished = False
         self._started = time.perf_counter()
-        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
     # --- input --------------------------------------------------------------------------------
@@ -198,33 +191,12 @@ class LiveSlam:
 
     # --- the mapping thread -------------------------------------------------------------------
 
-    def _insert(self, feats: FrameFeatures) -> None:
-        result = self.system.insert(feats)
-        self._online.append(result)
-        if self._on_result is not None:
-            self._on_result(result)
-
-    def _insert_pending(self) -> None:
-        item = self._mailbox.take()
-        if item is not None:
-            self._insert(item)
-
-    def _loop(self) -> None:
-        system = self.system
-        system.poll = self._insert_pending
+    def _run(self) -> None:
         try:
-            while not self._mailbox.drained:
-                item = self._mailbox.take(timeout=None if system.initialized else _BOOTSTRAP_POLL_S)
-                if item is not None:
-                    self._insert(item)
-                elif system.initialized:
-                    with system.timer.stage("cycle"):
-                        system.cycle()
+            self._loop.run_threaded(self._mailbox)
         except BaseException as e:  # reported by submit() and finish()
             log.exception("live SLAM thread failed")
             self._error = e
-        finally:
-            system.poll = None
 
     # --- the end ------------------------------------------------------------------------------
 
@@ -236,14 +208,11 @@ class LiveSlam:
             raise LiveSlamError(f"the mapping thread failed: {type(self._error).__name__}: {self._error}")
         if not self.system.initialized:
             raise LiveSlamError("no frame was inserted: there is no map to build")
-        with self.system.timer.stage("finalize"):
-            self.system.finalize()  # refit the map to every keyframe (mapping.final_steps)
-        with torch.no_grad(), self.system.timer.stage("final_relocalize"):
-            final = self.system.final_keyframe_results()
+        done = self._loop.finish(before_finalize=False)  # refit the map to every keyframe
         return LiveSummary(
             system=self.system,
-            online=list(self._online),
-            final=final,
+            online=list(self._loop.online),
+            final=done.final,
             frames_submitted=self._submitted,
             skipped_rate=self._skipped_rate,
             skipped_busy=self._mailbox.replaced,

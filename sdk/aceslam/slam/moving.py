@@ -9,7 +9,9 @@ the map) are dynamic when moving keypoints outnumber the static matched ones wit
 around them: the radius is in metres in the camera frame, so the mask stops at the depth edge of
 the person instead of bleeding into the wall behind.
 
-All tensors are on the SLAM device; poses are ``world_from_cam`` (4, 4) float64 numpy arrays.
+:class:`MovingContent` applies these to the frames the system tracks; :class:`CrowdGate` is the
+keyframe policy's memory of crowded stretches. All tensors are on the SLAM device; poses are
+``world_from_cam`` (4, 4) float64 numpy arrays.
 """
 
 from __future__ import annotations
@@ -18,6 +20,12 @@ from collections import deque
 
 import numpy as np
 import torch
+
+from aceslam.config import SlamConfig
+from aceslam.reloc.heads import SceneHead
+from aceslam.slam.frames import Keyframe, to_world
+from aceslam.slam.tracker import Tracker
+from aceslam.timing import StageTimer
 
 
 def _to_world(points_K3: torch.Tensor, world_from_cam: np.ndarray) -> torch.Tensor:
@@ -75,9 +83,67 @@ def static_features(
     return static_N
 
 
+class MovingContent:
+    """Flags a tracked frame's moving content (``Keyframe.moving_K``, ``moved_K``, ``static_N``).
+
+    Needs tracking keypoints matched to the frame's reference keyframe (``tracker.matches``);
+    does nothing when ``config.moving.threshold_m`` is 0 or matching is off.
+    """
+
+    def __init__(self, config: SlamConfig, head: SceneHead, tracker: Tracker, timer: StageTimer) -> None:
+        self.config, self.head, self.tracker, self.timer = config, head, tracker, timer
+
+    def mark(self, frame: Keyframe, posed: bool) -> None:
+        """Before the frame's pose is known (``posed`` False): the keypoints matched to the
+        reference's moving ones; once posed, also those whose world point moved since the reference."""
+        mcfg = self.config.moving
+        a = frame.features
+        if mcfg.threshold_m <= 0 or frame.ref is None or self.config.tracking.match_min_similarity >= 1.0:
+            return
+        ref = frame.ref.features
+        if a.track_descriptors_KD is None or ref.track_descriptors_KD is None:
+            return
+        assert a.track_points_K3 is not None and ref.track_points_K3 is not None
+        with self.timer.stage("moving_content"):
+            if frame.ref_matches is None:
+                frame.ref_matches = self.tracker.matches(a, ref)
+            ia, ib = frame.ref_matches
+            # one generation only: inherited flags passed on would never be cleared
+            moving = inherited_flags(frame.ref.moved_K, len(a.track_points_K3), ia, ib)
+            if posed:
+                frame.moved_K = moved_keypoints(
+                    a.track_points_K3, frame.world_from_cam, ref.track_points_K3,
+                    frame.ref.world_from_cam, ia, ib, mcfg.threshold_m,
+                )
+                moving = moving | frame.moved_K
+            matched = torch.zeros_like(moving)
+            matched[ia] = True
+            frame.moving_K = moving
+            frame.static_N = static_features(a.points_cam_N3, a.track_points_K3, moving, matched, mcfg.radius_m)
+            if posed and mcfg.map_check:
+                self._unmask_mapped(frame)
+
+    def _unmask_mapped(self, frame: Keyframe) -> None:
+        """Mark static again the masked dense features of a posed ``frame`` whose map prediction
+        lies within τ of their observed world point: what the map explains did not move (a
+        mismatched keypoint on a blurred frame flags static content; a person who walked on is
+        no longer where the map may have seen them)."""
+        if frame.static_N is None:
+            return
+        masked = torch.nonzero(~frame.static_N).squeeze(1)
+        if len(masked) == 0:
+            return
+        feats = frame.features
+        with torch.no_grad():
+            predicted = self.head(feats.descriptors_ND[masked])
+        observed = to_world(feats.points_cam_N3[masked], frame.world_from_cam)
+        explained = (predicted - observed).square().sum(-1) < self.config.ransac.inlier_threshold_m**2
+        frame.static_N[masked[explained]] = True
+
+
 class CrowdGate:
     """Whether a view filled with moving content may still become a keyframe because the camera
-    was moving fast when the view filled (see ``MappingConfig.keyframe_wait_max_speed_mps``).
+    was moving fast when the view filled (see ``KeyframeConfig.wait_max_speed_mps``).
 
     Feed every usable frame to :meth:`update` (its share first, to decide on it) and then to
     :meth:`remember`. The speed is measured once per stretch of crowded views, at its start, from

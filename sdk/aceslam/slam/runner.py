@@ -28,9 +28,14 @@ from aceslam.errors import SequenceError
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.reloc.ransac import RelocResult
 from aceslam.io.sequence import RGBDSequence
-from aceslam.slam.system import AceSlam, FrameResult, Keyframe
+from aceslam.slam.frames import FrameResult, Keyframe, keyframe_trajectory
+from aceslam.slam.loop import Mailbox, SlamLoop
+from aceslam.slam.mapper import StepsFn
+from aceslam.slam.system import AceSlam, PoseSource
 from aceslam.timing import StageTimer
 from aceslam.io.trajectory import Trajectory, poses_from_list
+
+__all__ = ["SlamRun", "keyframe_trajectory", "run_slam"]
 
 log = logging.getLogger(__name__)
 
@@ -83,54 +88,6 @@ class SlamRun:
         return None if self.final_before_finalize is None else keyframe_trajectory(self.final_before_finalize)
 
 
-def keyframe_trajectory(final: list[tuple[Keyframe, RelocResult]]) -> Trajectory:
-    """Keyframes relocalized against the final map (their last pose where that failed)."""
-    return poses_from_list(
-        [kf.features.timestamp for kf, _ in final],
-        [r.world_from_cam if r.success else kf.world_from_cam for kf, r in final],
-    )
-
-
-class Mailbox:
-    """One-slot handover of frames to the tracking/mapping thread.
-
-    A newer item replaces an unconsumed one (counted in ``replaced``: a skipped frame). Used by
-    the real-time runner and by :mod:`aceslam.slam.live`.
-    """
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._item: FrameFeatures | None = None
-        self.closed = False
-        self.replaced = 0
-        self.error: BaseException | None = None
-
-    def put(self, item: FrameFeatures) -> None:
-        with self._cond:
-            if self._item is not None:
-                self.replaced += 1
-            self._item = item
-            self._cond.notify()
-
-    def close(self, error: BaseException | None = None) -> None:
-        with self._cond:
-            self.closed = True
-            self.error = error
-            self._cond.notify()
-
-    def take(self, timeout: float | None = None) -> FrameFeatures | None:
-        with self._cond:
-            if self._item is None and timeout and not self.closed:
-                self._cond.wait(timeout)
-            item, self._item = self._item, None
-            return item
-
-    @property
-    def drained(self) -> bool:
-        with self._cond:
-            return self.closed and self._item is None
-
-
 @contextmanager
 def _torch_threads(n: int) -> Iterator[None]:
     old = torch.get_num_threads()
@@ -141,54 +98,54 @@ def _torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
-def run_slam(sequence: RGBDSequence, config: SlamConfig, progress: ProgressFn | None = None) -> SlamRun:
-    """Run ACE-SLAM on ``sequence`` with ``config`` (mode, device, seed inside)."""
+def run_slam(
+    sequence: RGBDSequence,
+    config: SlamConfig,
+    progress: ProgressFn | None = None,
+    finalize_progress: StepsFn | None = None,
+    poses: PoseSource | None = None,
+) -> SlamRun:
+    """Run ACE-SLAM on ``sequence`` with ``config`` (mode, device, seed inside).
+
+    ``progress(frames passed, total)`` while frames come in; ``finalize_progress(steps done, total)``
+    while the map is finalized; ``poses``: where the trained-on poses come from (default: tracking).
+    """
     if len(sequence) == 0:
         raise SequenceError(f"sequence {sequence.name!r} has no frames")
     device = resolve_device(config.device)
     torch.manual_seed(config.seed)
-    extractor = build_extractor(config.features, device)
-    system = AceSlam(config, extractor.descriptor_dim, device)
-    timer = system.timer
-    extractor.timer = timer
+    timer = StageTimer(trace=("cycle",))
+    extractor = build_extractor(config.features, device, timer)
+    system = AceSlam(config, extractor.descriptor_dim, device, timer=timer, poses=poses)
+    loop = SlamLoop(system)
     # two cores: one for extraction, one for tracking/mapping; on CUDA the CPU work is light
     all_threads = max(1, torch.get_num_threads())
     threads = 1 if config.mode == "realtime" else all_threads
     with _torch_threads(threads):
         if config.mode == "realtime":
-            online, wall, replaced = _run_realtime(sequence, extractor, system, timer, progress)
+            wall, replaced = _run_realtime(sequence, extractor, loop, progress)
         else:
-            online, wall, replaced = _run_offline(sequence, extractor, system, timer, progress)
+            wall, replaced = _run_offline(sequence, extractor, loop, progress)
     # after the stream nothing else runs: finalizing takes every thread (map step with 2 threads
     # instead of 1 on this CPU, B = 256: grid 8 1.94 → 1.47 ms, grid 16 4.14 → 2.96 ms)
     with _torch_threads(all_threads):
-        before, finalize_s = None, 0.0
-        stream_steps, stream_samples = system.map_steps_done, system.samples_seen
-        if config.mapping.final_steps > 0:
-            with timer.stage("final_relocalize"):
-                before = system.final_keyframe_results()
-            t0 = time.perf_counter()
-            with timer.stage("finalize"):
-                system.finalize()
-            finalize_s = time.perf_counter() - t0
-        with timer.stage("final_relocalize"):
-            final = system.final_keyframe_results()
+        done = loop.finish(before_finalize=True, finalize_progress=finalize_progress)
     return SlamRun(
         config=config,
         device=str(device),
         system=system,
         extractor=extractor,
-        online=online,
-        final=final,
+        online=loop.online,
+        final=done.final,
         frames_total=len(sequence),
         wall_s=wall,
         sequence_s=sequence.duration_s,
         timer=timer,
         skipped_in_mailbox=replaced,
         # while frames came in; finalize's steps on top
-        extra={"map_steps": stream_steps, "samples": stream_samples, "final_steps": system.map_steps_done - stream_steps},
-        final_before_finalize=before,
-        finalize_s=finalize_s,
+        extra={"map_steps": done.stream_steps, "samples": done.stream_samples, "final_steps": system.map_steps_done - done.stream_steps},
+        final_before_finalize=done.before_finalize,
+        finalize_s=done.finalize_s,
     )
 
 
@@ -199,25 +156,30 @@ def _extract(sequence: RGBDSequence, extractor: Extractor, i: int, timer: StageT
         return extractor.extract(frame, sequence.intrinsics)
 
 
-def _run_offline(sequence, extractor, system, timer, progress):
-    online: list[FrameResult] = []
-    cycles = system.config.mapping.offline_cycles_per_frame
-    t0 = time.perf_counter()
-    for i in range(len(sequence)):
-        online.append(system.insert(_extract(sequence, extractor, i, timer)))
-        for _ in range(cycles):
-            with timer.stage("cycle"):
-                system.cycle()
+def _run_offline(
+    sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None
+) -> tuple[float, int]:
+    def frames() -> Iterator[FrameFeatures]:
+        for i in range(len(sequence)):
+            if i and progress:
+                progress(i, len(sequence))
+            yield _extract(sequence, extractor, i, loop.timer)
         if progress:
-            progress(i + 1, len(sequence))
-    return online, time.perf_counter() - t0, 0
+            progress(len(sequence), len(sequence))
+
+    t0 = time.perf_counter()
+    loop.run_offline(frames(), loop.system.config.mapping.offline_cycles_per_frame)
+    return time.perf_counter() - t0, 0
 
 
-def _run_realtime(sequence, extractor, system, timer, progress):
+def _run_realtime(
+    sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None
+) -> tuple[float, int]:
+    """The camera and extraction thread feeds the loop's mailbox at the frames' timestamps."""
+    system, timer = loop.system, loop.timer
     stamps = np.asarray(sequence.timestamps_F, dtype=np.float64)
     rel = stamps - stamps[0]
     mailbox = Mailbox()
-    online: list[FrameResult] = []
     start = time.perf_counter()
 
     max_fps = system.config.realtime_max_fps
@@ -250,26 +212,13 @@ def _run_realtime(sequence, extractor, system, timer, progress):
             return
         mailbox.close()
 
-    def insert_pending() -> None:
-        item = mailbox.take()
-        if item is not None:
-            online.append(system.insert(item))
-
     worker = threading.Thread(target=camera_and_extraction, name="aceslam-extraction", daemon=True)
     worker.start()
-    system.poll = insert_pending
     try:
-        while not mailbox.drained:
-            item = mailbox.take(timeout=None if system.initialized else 0.01)
-            if item is not None:
-                online.append(system.insert(item))
-            elif system.initialized:
-                with timer.stage("cycle"):
-                    system.cycle()
+        loop.run_threaded(mailbox)
     finally:
-        system.poll = None
         worker.join()
     wall = time.perf_counter() - start
     if mailbox.error is not None:
         raise mailbox.error
-    return online, wall, mailbox.replaced
+    return wall, mailbox.replaced
