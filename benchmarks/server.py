@@ -31,9 +31,8 @@ import httpx  # noqa: E402
 import numpy as np
 import torch
 
-from aceslam.artifact.core import build_artifact, serialize
+from aceslam.artifact import build_artifact, generate_keypair, load_private_key, serialize
 from aceslam.config import SlamConfig
-from aceslam.artifact.keys import generate_keypair, load_private_key
 from aceslam.reloc.query import features_to_query
 from aceslam.slam.runner import run_slam
 from aceslam.io.synthetic import SyntheticSequence, preset

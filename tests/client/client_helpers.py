@@ -20,7 +20,7 @@ def tiny_map(signing_key=None, descriptor_dim: int = 64, seed: int = 0) -> bytes
     """A valid artifact with a random small (untrained) head: fast, for API tests."""
     import torch
 
-    from aceslam.artifact.core import build_artifact, serialize
+    from aceslam.artifact import build_artifact, serialize
     from aceslam.config import HeadConfig
     from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
     from aceslam.reloc.heads import build_head

@@ -21,7 +21,7 @@ from safetensors.torch import save as st_save
 
 from aceslam import __version__
 from aceslam import errors as E
-from aceslam.artifact.core import (
+from aceslam.artifact import (
     MAGIC,
     MAX_FILE_BYTES,
     MAX_HEADER_BYTES,
@@ -30,6 +30,7 @@ from aceslam.artifact.core import (
     build_artifact,
     check_extractor,
     inspect_file,
+    key_id,
     load_map_file,
     parse,
     save_map,
@@ -39,7 +40,6 @@ from aceslam.artifact.core import (
 )
 from aceslam.config import HeadConfig
 from aceslam.reloc.heads import SceneHead, build_head
-from aceslam.artifact.keys import key_id
 
 D = 8
 SMALL = {

@@ -5,12 +5,11 @@ import json
 import pytest
 import torch
 
-from aceslam.artifact.core import build_artifact, save_map
+from aceslam.artifact import build_artifact, load_private_key, save_map
 from aceslam.cli.app import main
 from aceslam.config import HeadConfig
 from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
 from aceslam.reloc.heads import build_head
-from aceslam.artifact.keys import load_private_key
 from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.tum import write_tum_sequence
 

@@ -12,7 +12,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
 from aceslam.errors import InputError, KeyFileError
-from aceslam.artifact.keys import (
+from aceslam.artifact import (
     default_user_key,
     generate_keypair,
     key_id,
@@ -148,7 +148,7 @@ def test_bad_default_key_is_a_key_file_error(tmp_path: Path, monkeypatch: pytest
 def test_keys_sign_maps_end_to_end(tmp_path: Path) -> None:
     import torch
 
-    from aceslam.artifact.core import build_artifact, load_map_file, save_map
+    from aceslam.artifact import build_artifact, load_map_file, save_map
     from aceslam.config import HeadConfig
     from aceslam.reloc.heads import build_head
 

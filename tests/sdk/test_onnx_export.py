@@ -8,12 +8,11 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from aceslam.artifact.core import build_artifact, save_map
+from aceslam.artifact import build_artifact, generate_keypair, load_private_key, save_map
 from aceslam.cli.app import main
 from aceslam.config import FeatureConfig, HeadConfig
 from aceslam.features.extractors import build_extractor
 from aceslam.reloc.heads import build_head
-from aceslam.artifact.keys import generate_keypair, load_private_key
 from aceslam.io.synthetic import SyntheticSequence, preset
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from server_helpers import EveryOther, Env, Signer, TrainedMap, _signer, make_env
 
-from aceslam.artifact.core import build_artifact, serialize
+from aceslam.artifact import build_artifact, serialize
 from aceslam.config import SlamConfig
 from aceslam.slam.runner import run_slam
 from aceslam.io.synthetic import SyntheticSequence, preset

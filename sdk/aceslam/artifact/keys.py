@@ -5,22 +5,21 @@
 * key id: the first 16 hex digits of SHA-256 of the raw 32-byte public key (see :func:`key_id`).
 
 Every failure raises :class:`~aceslam.errors.KeyFileError` (code ``bad_key``) with a one-line
-message. Key files are never overwritten unless asked, and are written atomically (temp file in
-the same folder, fsync, then a no-clobber hard link or ``os.replace``).
+message. Key files are never overwritten unless asked, and are written atomically with
+:func:`aceslam.fileio.atomic_write_bytes` (exact mode; a no-clobber hard link unless overwriting).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
-from aceslam.fileio import read_bounded
+from aceslam.fileio import atomic_write_bytes, read_bounded
 from aceslam.errors import KeyFileError
 
 PRIVATE_KEY_NAME = "signing_key.pem"
@@ -50,55 +49,6 @@ def public_key_pem(public_key: Ed25519PublicKey | Ed25519PrivateKey) -> bytes:
     return public_key.public_bytes(serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo)
 
 
-def _write_new_file(path: Path, data: bytes, mode: int, overwrite: bool) -> None:
-    """Write ``data`` to ``path`` with ``mode`` atomically; refuse to clobber unless ``overwrite``.
-
-    The temp file is created with O_EXCL and ``mode`` from the start (never world-readable, even
-    briefly), fsynced, then published with ``os.link`` (atomic, fails if ``path`` exists) or
-    ``os.replace`` (``overwrite``).
-    """
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)  # O_EXCL, 0600
-    try:
-        os.fchmod(fd, mode)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            try:
-                os.link(tmp, path)
-            except FileExistsError:
-                raise
-            except OSError:
-                # file system without hard links: fall back to an exclusive create of the final name
-                fd2 = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
-                with os.fdopen(fd2, "wb") as f:
-                    f.write(data)
-                    f.flush()
-                    os.fsync(f.fileno())
-    finally:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        dfd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dfd)
-    except OSError:
-        pass
-    finally:
-        os.close(dfd)
-
-
 def generate_keypair(out_dir: str | Path, *, overwrite: bool = False) -> tuple[Path, Path]:
     """Create a new Ed25519 key pair in ``out_dir`` → ``(signing_key.pem, signing_key.pub)`` paths.
 
@@ -119,8 +69,8 @@ def generate_keypair(out_dir: str | Path, *, overwrite: bool = False) -> tuple[P
                 raise KeyFileError(f"key file {p} already exists; refusing to overwrite it")
     key = Ed25519PrivateKey.generate()
     try:
-        _write_new_file(priv_path, private_key_pem(key), 0o600, overwrite)
-        _write_new_file(pub_path, public_key_pem(key), 0o644, overwrite)
+        atomic_write_bytes(priv_path, private_key_pem(key), mode=0o600, exclusive=not overwrite)
+        atomic_write_bytes(pub_path, public_key_pem(key), mode=0o644, exclusive=not overwrite)
     except FileExistsError as e:
         raise KeyFileError(f"key file {e.filename or priv_path} already exists; refusing to overwrite it") from None
     except OSError as e:
@@ -203,7 +153,7 @@ def default_user_key() -> tuple[Ed25519PrivateKey, Path, bool]:
             raise KeyFileError(f"cannot create key folder {folder}: {e.strerror or e}") from None
         key = Ed25519PrivateKey.generate()
         try:
-            _write_new_file(priv_path, private_key_pem(key), 0o600, overwrite=False)
+            atomic_write_bytes(priv_path, private_key_pem(key), mode=0o600, exclusive=True)
             created = True
         except FileExistsError:
             pass  # another process won the race: use its key
@@ -213,7 +163,7 @@ def default_user_key() -> tuple[Ed25519PrivateKey, Path, bool]:
     pub_path = folder / PUBLIC_KEY_NAME
     if not pub_path.exists():
         try:
-            _write_new_file(pub_path, public_key_pem(key), 0o644, overwrite=False)
+            atomic_write_bytes(pub_path, public_key_pem(key), mode=0o644, exclusive=True)
         except FileExistsError:
             pass
         except OSError as e:

@@ -13,12 +13,14 @@ from typing import Iterable
 import numpy as np
 import torch
 
-from aceslam.artifact.core import MapArtifact, build_artifact, check_extractor, load_map_file, save_map
-from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.artifact.keys import default_user_key, load_private_key, load_trusted_keys
+from aceslam.artifact.model import MapArtifact, build_artifact
+from aceslam.artifact.read import check_extractor, load_map_file
+from aceslam.artifact.write import save_map
 from aceslam.config import QUERY_REFINE_ITERATIONS, FeatureConfig, RansacConfig
 from aceslam.device import resolve_device
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
-from aceslam.artifact.keys import default_user_key, load_private_key, load_trusted_keys
+from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.reloc.ransac import RelocResult, ransac_pose
 
 log = logging.getLogger(__name__)
