@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Create .venv and install the project. Usage: scripts/install.sh [EXTRAS], e.g. "dev" or "dev,server".
 # torch==2.13.0 first: it is a CPU build available locally; the project's torch range then installs nothing more.
+# The light client (./client, distribution aceslam-client) next: the SDK and the server depend on it,
+# and installed from here pip never looks for it on a registry.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3.11}
@@ -8,6 +10,7 @@ command -v "$PY" >/dev/null || PY=python3
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q "torch==2.13.0"
+.venv/bin/python -m pip install -q -e ./client
 if [ $# -ge 1 ] && [ -n "$1" ]; then
   .venv/bin/python -m pip install -q -e ".[$1]"
 else

@@ -21,8 +21,8 @@ import httpx
 from pydantic import BaseModel, ValidationError
 
 from .errors import ApiError, IntegrityError, error_for
-from .models import ExtractorInfo, ExtractorList
-from .wire import CONTENT_TYPE, Health, LocalizeResponse, MapInfo, MapList, Ready
+from .protocol.models import ExtractorInfo, ExtractorList, Health, LocalizeResponse, MapInfo, MapList, Ready
+from .protocol.wire import CONTENT_TYPE
 
 log = logging.getLogger(__name__)
 

@@ -24,8 +24,8 @@ import numpy as np
 from . import _calls as calls
 from .errors import TransportError
 from .features import FeatureExtractor, Features
-from .models import ExtractorInfo, ExtractorList
-from .wire import MAX_FEATURES, CameraModel, Health, LocalizeResponse, MapInfo, MapList, Ready, encode_rgbd_query
+from .protocol.models import ExtractorInfo, ExtractorList, Health, LocalizeResponse, MapInfo, MapList, Ready
+from .protocol.wire import MAX_FEATURES, CameraModel, encode_rgbd_query
 
 log = logging.getLogger(__name__)
 

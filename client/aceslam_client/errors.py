@@ -1,4 +1,5 @@
-"""Every error the client raises, and the one mapping from a server answer to its exception class.
+"""Every error the client raises (the tree is drawn in the package docstring), and the one mapping
+from a server answer to its exception class.
 
 HTTP errors arrive as ``application/problem+json`` with a stable ``code``; session errors arrive
 as a WebSocket ``{"type": "error", "code": ...}`` message and a close code ``4000 + status``.
@@ -85,6 +86,22 @@ class ServerError(ApiError):
 
 class SessionError(AceSlamClientError):
     """A streaming session ended abnormally (closed without a ``finished`` message)."""
+
+
+class FeatureError(AceSlamClientError):
+    """The extractor model cannot be loaded, or a frame does not fit it."""
+
+
+class WireError(AceSlamClientError, ValueError):
+    """A localize request or session frame that cannot be encoded or decoded.
+
+    ``code`` is one of :data:`aceslam_client.protocol.wire.WIRE_CODES` (the server answers it as
+    a 400 or 422 problem with the same code). Also a ``ValueError``: bad input values.
+    """
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 #: codes with their own class (checked before the status)

@@ -19,20 +19,16 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
-from .errors import AceSlamClientError
-from .models import ExtractorInfo
-from .wire import MAX_FEATURES, CameraModel, encode_rgb_query, encode_rgbd_query
+from .errors import FeatureError
+from .geometry import CELL, cell_centres, unproject
+from .protocol.models import ExtractorInfo
+from .protocol.wire import MAX_FEATURES, CameraModel, encode_rgb_query, encode_rgbd_query
 
 log = logging.getLogger(__name__)
 
 MIN_DEPTH_M = 0.1
 MAX_DEPTH_M = 10.0
-CELL = 8  # descriptor stride of the dense extractors, pixels of the resized image
 DEFAULT_SCALE = 0.5
-
-
-class FeatureError(AceSlamClientError):
-    """The model cannot be loaded, or a frame does not fit it."""
 
 
 @dataclass(frozen=True)
@@ -71,23 +67,6 @@ class Features:
         f = self.subset(max_features, seed)
         return encode_rgb_query(f.descriptors_ND, f.pixels_N2, camera.fx, camera.fy, camera.cx, camera.cy,
                                 camera.dist, max_features=max_features)
-
-
-def unproject(pixels_N2: np.ndarray, depth_N: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """Pixels (x, y) + depth (metres along z) → camera-frame points ``(N, 3)`` float32."""
-    if any(abs(d) > 0.0 for d in camera.dist):
-        pts = cv2.undistortPoints(
-            pixels_N2.reshape(-1, 1, 2).astype(np.float64), camera.K_33, np.asarray(camera.dist, np.float64)
-        ).reshape(-1, 2)
-    else:
-        pts = np.stack([(pixels_N2[:, 0] - camera.cx) / camera.fx, (pixels_N2[:, 1] - camera.cy) / camera.fy], axis=1)
-    return np.concatenate([pts * depth_N[:, None], depth_N[:, None]], axis=1).astype(np.float32)
-
-
-def cell_centres(gh: int, gw: int) -> np.ndarray:
-    """Resized-image pixel (x, y) of every descriptor cell, row-major ``(gh·gw, 2)`` float32."""
-    ys, xs = np.meshgrid(np.arange(gh), np.arange(gw), indexing="ij")
-    return (np.stack([xs.reshape(-1), ys.reshape(-1)], axis=1) * CELL + 3.5).astype(np.float32)
 
 
 def _session(model_path: Path, num_threads: int, providers: list[str] | None) -> ort.InferenceSession:

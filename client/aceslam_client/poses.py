@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from .wire import rotation_to_quaternion_xyzw
+from .geometry import invert_pose, matrix_to_quat_xyzw
 
 Convention = Literal["opencv", "opengl", "arkit", "unity"]
 
@@ -84,7 +84,7 @@ def unity_position_rotation(world_from_cam_44: np.ndarray) -> tuple[np.ndarray, 
     """An OpenCV pose as Unity's ``transform.position`` (x, y, z) and ``transform.rotation``
     quaternion (x, y, z, w), ready for ``new Vector3(...)`` / ``new Quaternion(...)``."""
     T = opencv_to_unity(world_from_cam_44)
-    return T[:3, 3].copy(), rotation_to_quaternion_xyzw(T[:3, :3])
+    return T[:3, 3].copy(), matrix_to_quat_xyzw(T[:3, :3])
 
 
 def column_major(world_from_cam_44: np.ndarray) -> list[float]:
@@ -94,11 +94,7 @@ def column_major(world_from_cam_44: np.ndarray) -> list[float]:
 
 def invert(a_from_b_44: np.ndarray) -> np.ndarray:
     """``b_from_a`` of a rigid transform (exact: transpose of the rotation)."""
-    T = _pose(a_from_b_44)
-    out = np.eye(4)
-    out[:3, :3] = T[:3, :3].T
-    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return out
+    return invert_pose(_pose(a_from_b_44))
 
 
 def map_from_local(map_from_cam_44: np.ndarray, local_from_cam_44: np.ndarray) -> np.ndarray:

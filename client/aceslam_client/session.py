@@ -28,9 +28,18 @@ from websockets.sync.client import ClientConnection, connect
 
 from .errors import AceSlamClientError, SessionError, TransportError, error_for
 from .features import FeatureExtractor, Features
-from .framing import encode_frame
-from .models import ErrorMessage, FinishedMessage, FinishMessage, PoseMessage, ReadyMessage, SessionIntrinsics, StartMessage, server_message
-from .wire import MAX_FEATURES, CameraModel
+from .protocol.framing import encode_frame
+from .protocol.messages import (
+    ErrorMessage,
+    FinishedMessage,
+    FinishMessage,
+    PoseMessage,
+    ReadyMessage,
+    SessionIntrinsics,
+    StartMessage,
+    server_message,
+)
+from .protocol.wire import MAX_FEATURES, CameraModel
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +64,7 @@ class Session:
     """One SLAM session on the server (use :meth:`Client.session <aceslam_client.client.Client.session>`).
 
     Options: ``preset`` (SDK preset name; None = the server's default), ``seed``, ``intrinsics``
-    (:class:`~aceslam_client.models.SessionIntrinsics`, metadata), ``max_features`` per frame
+    (:class:`~aceslam_client.protocol.messages.SessionIntrinsics`, metadata), ``max_features`` per frame
     (seeded subset), ``drop_over_rate`` (drop frames over the server's rate cap before extracting).
     """
 
@@ -75,13 +84,11 @@ class Session:
         self._api_key = api_key
         self.extractor = extractor
         self._start = StartMessage(
-            extractor_id=extractor.extractor_id,
-            weights_sha256=extractor.weights_sha256,
-            descriptor_dim=extractor.descriptor_dim,
-            feature_scale=extractor.scale,
-            preset=preset,
-            seed=seed,
-            intrinsics=intrinsics,
+            # which features will come (the server checks them against its extractor) ...
+            extractor_id=extractor.extractor_id, weights_sha256=extractor.weights_sha256,
+            descriptor_dim=extractor.descriptor_dim, feature_scale=extractor.scale,
+            # ... and how the server runs SLAM on them
+            preset=preset, seed=seed, intrinsics=intrinsics,
         )
         self.max_features = max_features
         self.drop_over_rate = drop_over_rate

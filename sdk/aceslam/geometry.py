@@ -2,68 +2,31 @@
 
 All poses are ``world_from_cam`` style 4×4 matrices: ``p_world = T[:3, :3] @ p_cam + T[:3, 3]``.
 Quaternions are scalar-last ``(qx, qy, qz, qw)`` as in the TUM format.
+
+The numpy basics (quaternion ↔ matrix, make / invert / apply a pose, unprojection, the descriptor
+cell grid) live in the light client's :mod:`aceslam_client.geometry`, shared with the server, and
+are re-exported here; this module adds what needs more (SO(3) log/exp, Umeyama, torch).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from aceslam_client.geometry import (
+    cell_centres,
+    invert_pose,
+    make_pose,
+    matrix_to_quat_xyzw,
+    quat_xyzw_to_matrix,
+    transform_points,
+    unproject,
+)
 
-
-def quat_xyzw_to_matrix(q_4: np.ndarray) -> np.ndarray:
-    """Unit quaternion(s) ``(..., 4)`` scalar-last → rotation matrices ``(..., 3, 3)``."""
-    q = np.asarray(q_4, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    R[..., 0, 1] = 2 * (x * y - z * w)
-    R[..., 0, 2] = 2 * (x * z + y * w)
-    R[..., 1, 0] = 2 * (x * y + z * w)
-    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    R[..., 1, 2] = 2 * (y * z - x * w)
-    R[..., 2, 0] = 2 * (x * z - y * w)
-    R[..., 2, 1] = 2 * (y * z + x * w)
-    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
-
-
-def matrix_to_quat_xyzw(R_33: np.ndarray) -> np.ndarray:
-    """Rotation matrix ``(3, 3)`` → unit quaternion ``(4,)`` scalar-last, ``qw >= 0``."""
-    R = np.asarray(R_33, dtype=np.float64)
-    tr = np.trace(R)
-    if tr > 0:
-        s = np.sqrt(tr + 1.0) * 2
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
-    else:
-        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
-
-
-def make_pose(R_33: np.ndarray, t_3: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R_33
-    T[:3, 3] = t_3
-    return T
-
-
-def invert_pose(T_44: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid 4×4 transform (``cam_from_world`` from ``world_from_cam``)."""
-    R, t = T_44[:3, :3], T_44[:3, 3]
-    return make_pose(R.T, -R.T @ t)
-
-
-def transform_points(T_44: np.ndarray, points_N3: np.ndarray) -> np.ndarray:
-    return points_N3 @ T_44[:3, :3].T + T_44[:3, 3]
+__all__ = [
+    "cell_centres", "extrapolate_pose", "invert_pose", "kabsch_batched", "make_pose", "matrix_to_quat_xyzw",
+    "quat_xyzw_to_matrix", "ray_weighted_refine", "rotation_angle_deg", "rotation_exp", "rotation_log",
+    "transform_points", "umeyama", "unproject",
+]
 
 
 def rotation_angle_deg(R_33: np.ndarray) -> float:

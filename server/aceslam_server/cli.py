@@ -13,8 +13,10 @@ import shutil
 import sys
 from pathlib import Path
 
+from . import AceSlamServerError
 
-class SettingsError(ValueError):
+
+class SettingsError(AceSlamServerError, ValueError):
     """A bad ``ACESLAM_*`` value, as one line."""
 
 

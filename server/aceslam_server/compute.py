@@ -25,7 +25,7 @@ from aceslam.artifact.core import MapArtifact
 from aceslam.config import RansacConfig
 from aceslam.reloc.heads import SceneHead
 from aceslam.reloc.ransac import ransac_pose
-from aceslam_client.wire import KIND_RGBD, CameraModel, Query
+from aceslam_client.protocol.wire import KIND_RGBD, CameraModel, Query
 
 from .metrics import Metrics
 from .settings import Settings

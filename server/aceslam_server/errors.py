@@ -2,7 +2,7 @@
 
 The one place where failures become HTTP statuses: :class:`ProblemError` (raised by the server
 itself), the SDK's :class:`~aceslam.errors.AceSlamError` tree (by class, most specific first),
-the wire decoder's :class:`~aceslam_client.wire.WireError` (by code), FastAPI's request
+the wire decoder's :class:`~aceslam_client.errors.WireError` (by code), FastAPI's request
 validation errors, Starlette's HTTP errors (unknown route, wrong method) and, last, a catch-all
 that logs the traceback server-side and answers a bare 500 ``internal_error``.
 """
@@ -13,11 +13,13 @@ import logging
 from http import HTTPStatus
 
 from aceslam import errors as sdk
-from aceslam_client.wire import WireError
+from aceslam_client.protocol import WireError
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from . import AceSlamServerError
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +27,7 @@ PROBLEM_JSON = "application/problem+json"
 TYPE_BASE = "https://aceslam.dev/problems/"
 
 
-class ProblemError(Exception):
+class ProblemError(AceSlamServerError):
     """An error the server raises on purpose, with its HTTP status and stable code."""
 
     def __init__(self, status: int, code: str, detail: str = "", headers: dict[str, str] | None = None) -> None:

@@ -22,7 +22,7 @@ import anyio.to_thread
 from aceslam.config import FeatureConfig
 from aceslam.features.extractors import sha256_file
 from aceslam.features.onnx_export import export_extractor
-from aceslam_client.models import ExtractorInfo, ExtractorList
+from aceslam_client.protocol.models import ExtractorInfo, ExtractorList
 from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi import Path as PathParam
 

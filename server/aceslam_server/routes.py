@@ -10,7 +10,7 @@ import time
 from typing import Annotated
 
 from aceslam import __version__ as sdk_version
-from aceslam_client.wire import Health, LocalizeResponse, MapInfo, MapList, Problem, Ready
+from aceslam_client.protocol.models import Health, LocalizeResponse, MapInfo, MapList, Problem, Ready
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from fastapi.responses import JSONResponse
 

@@ -19,7 +19,8 @@ import torch
 from aceslam.artifact.core import MapArtifact, parse
 from aceslam.device import resolve_device
 from aceslam.artifact.keys import load_trusted_keys
-from aceslam_client.wire import KIND_RGBD, LocalizeResponse, MapInfo, Timings, decode_query, pose_fields
+from aceslam_client.protocol.models import LocalizeResponse, MapInfo, Timings, pose_fields
+from aceslam_client.protocol.wire import KIND_RGBD, decode_query
 
 from .auth import Principal
 from .batching import HeadBatcher

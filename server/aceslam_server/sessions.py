@@ -1,7 +1,7 @@
 """Streaming SLAM sessions: WebSocket ``/v1/sessions`` (scope ``sessions``), ``docs/sessions.md``.
 
 The client authenticates on the handshake (``Authorization: Bearer <key>``), sends a JSON
-``start``, then binary frame messages (features + local points, :mod:`aceslam_client.framing`)
+``start``, then binary frame messages (features + local points, :mod:`aceslam_client.protocol.framing`)
 and finally ``finish``. The server runs :class:`aceslam.slam.live.LiveSlam` on them in strict real
 time and sends each processed frame's pose back as soon as it is computed. ``finish`` builds
 the map artifact from the session's head, signs it with the server's own key (made under
@@ -32,8 +32,9 @@ from aceslam.artifact.keys import PRIVATE_KEY_NAME, generate_keypair, key_id, lo
 from aceslam.slam.live import LiveSlam, LiveSummary, frame_features, warm_up
 from aceslam.presets import preset_config
 from aceslam.slam.system import FrameResult
-from aceslam_client.framing import FRAME_HEADER_BYTES, decode_frame
-from aceslam_client.models import (
+from aceslam_client.protocol import WireError
+from aceslam_client.protocol.framing import FRAME_HEADER_BYTES, decode_frame
+from aceslam_client.protocol.messages import (
     ErrorMessage,
     FinishedMessage,
     FinishMessage,
@@ -43,10 +44,10 @@ from aceslam_client.models import (
     StartMessage,
     client_message,
 )
-from aceslam_client.wire import WireError
 from fastapi import APIRouter, FastAPI, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
 
+from . import AceSlamServerError
 from .auth import Principal, authenticate
 from .errors import WIRE_STATUS, ProblemError
 from .service import Services
@@ -58,7 +59,7 @@ CLOSE_BASE = 4000  # close code = 4000 + the HTTP-like status of the error
 MAX_CONTROL_BYTES = 64 * 1024
 
 
-class SessionFailure(Exception):
+class SessionFailure(AceSlamServerError):
     """Ends a session with an error message and close code ``4000 + status``."""
 
     def __init__(self, status: int, code: str, detail: str = "") -> None:

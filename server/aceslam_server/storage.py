@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+from . import AceSlamServerError
+
 log = logging.getLogger(__name__)
 
 BLOB_SUFFIX = ".acemap"
@@ -81,7 +83,7 @@ class KeyRecord:
     scopes: frozenset[str]
 
 
-class MapExistsError(Exception):
+class MapExistsError(AceSlamServerError):
     """The tenant already has a map with this id."""
 
 

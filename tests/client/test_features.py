@@ -74,8 +74,7 @@ USE_CLIENT = textwrap.dedent(
     import numpy as np
     import aceslam_client
     from aceslam_client import Client, AsyncClient, Session, FeatureExtractor, CameraModel, poses, errors
-    from aceslam_client.wire import encode_rgbd_query, decode_query
-    from aceslam_client.framing import encode_frame, decode_frame
+    from aceslam_client.protocol import encode_rgbd_query, decode_query, encode_frame, decode_frame
     model = sys.argv[1]
     ex = FeatureExtractor(model)
     rgb = (np.random.default_rng(0).uniform(0, 255, (240, 320, 3))).astype(np.uint8)

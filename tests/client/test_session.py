@@ -14,8 +14,7 @@ from websockets.exceptions import ConnectionClosedError
 from websockets.sync.client import connect
 
 from aceslam_client import Client, DescriptorMismatchError, ForbiddenError, UnauthorizedError, UnprocessableError
-from aceslam_client.framing import encode_frame
-from aceslam_client.models import StartMessage
+from aceslam_client.protocol import StartMessage, encode_frame
 
 
 def _stream_realtime(session, frames, camera, stamps) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from aceslam.artifact.core import MAGIC
-from aceslam_client.wire import LocalizeResponse, MapInfo, Problem, encode_rgb_query, encode_rgbd_query
+from aceslam_client.protocol import LocalizeResponse, MapInfo, Problem, encode_rgb_query, encode_rgbd_query
 
 from server_helpers import random_query_arrays, tiny_map
 

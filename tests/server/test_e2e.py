@@ -16,7 +16,7 @@ import httpx
 import numpy as np
 import pytest
 
-from aceslam_client.wire import LocalizeResponse, encode_rgbd_query
+from aceslam_client.protocol import LocalizeResponse, encode_rgbd_query
 
 from server_helpers import random_query_arrays, server_cli, start_server, tiny_map
 

@@ -13,7 +13,7 @@ from aceslam.eval.ate import pose_aligned_errors, recall
 from aceslam.artifact.maps import SceneMap, pose_errors
 from aceslam.reloc.query import features_to_query, frame_to_query
 from aceslam.io.trajectory import Trajectory
-from aceslam_client.wire import LocalizeResponse
+from aceslam_client.protocol import LocalizeResponse
 
 OCTET = {"Content-Type": "application/octet-stream"}
 

@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from aceslam.geometry import quat_xyzw_to_matrix  # the SDK as reference
-from aceslam_client import wire
-from aceslam_client.wire import WireError, decode_query, encode_rgb_query, encode_rgbd_query
+from aceslam_client.protocol import WireError, decode_query, encode_rgb_query, encode_rgbd_query, wire
+from aceslam_client.protocol.models import pose_fields
 
 
 def _arrays(n=5, d=8, seed=0):
@@ -111,7 +111,9 @@ def test_quaternion_matches_the_rotation():
     for _ in range(50):
         q = rng.standard_normal(4)
         q /= np.linalg.norm(q)
-        got = wire.rotation_to_quaternion_xyzw(quat_xyzw_to_matrix(q))
+        T = np.eye(4)
+        T[:3, :3] = quat_xyzw_to_matrix(q)
+        got = np.asarray(pose_fields(T)["quaternion_xyzw"])  # what a localize response carries
         assert got[3] >= 0 and np.allclose(got, q if q[3] >= 0 else -q, atol=1e-9)
 
 
@@ -119,7 +121,7 @@ def test_wire_module_imports_neither_torch_nor_the_sdk():
     import subprocess
     import sys
 
-    code = "import sys, aceslam_client.wire; print(sorted(m for m in ('torch', 'aceslam', 'aceslam_server', 'fastapi') if m in sys.modules))"
+    code = "import sys, aceslam_client.protocol; print(sorted(m for m in ('torch', 'aceslam', 'aceslam_server', 'fastapi', 'cv2', 'httpx', 'onnxruntime') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
 

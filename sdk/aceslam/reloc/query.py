@@ -2,14 +2,14 @@
 
 The frame's features are extracted on the caller's side with the map's extractor; only
 descriptors and local geometry leave the device (never pixels). Encoding is
-:mod:`aceslam_client.wire`, the same module the light client and the server use.
+:mod:`aceslam_client.protocol.wire`, the same module the light client and the server use.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from aceslam_client.wire import MAX_FEATURES, encode_rgb_query, encode_rgbd_query
+from aceslam_client.protocol.wire import MAX_FEATURES, encode_rgb_query, encode_rgbd_query
 
 from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.errors import InputError

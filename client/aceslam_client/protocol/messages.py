@@ -1,7 +1,7 @@
-"""JSON models of the session protocol and of the extractor download (``docs/sessions.md``).
+"""JSON messages of a streaming session (``docs/sessions.md``), both directions.
 
 Shared by the server (which validates what it receives with them) and the client. pydantic and
-numpy only.
+numpy only; the binary frame messages are in :mod:`.framing`.
 """
 
 from __future__ import annotations
@@ -9,47 +9,18 @@ from __future__ import annotations
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import Field, TypeAdapter
+
+from .models import HEX64, ProtocolModel
 
 SESSION_PROTOCOL = 1
 ID_PATTERN = r"^[a-z0-9][a-z0-9._-]{0,63}$"
-HEX64 = r"^[0-9a-f]{64}$"
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-
-class ExtractorInfo(_Model):
-    """An extractor model the server serves (``GET /v1/extractors[/{id}/info]``).
-
-    ``weights_sha256`` is what maps record (compare with ``MapInfo.extractor.weights_sha256``);
-    ``onnx_sha256`` is the SHA-256 of the bytes ``GET /v1/extractors/{id}`` returns. ``scale``
-    is the default resize factor before the network (a map's ``training_stats.feature_scale``
-    overrides it).
-    """
-
-    extractor_id: str
-    weights_sha256: str = Field(pattern=HEX64)
-    onnx_sha256: str = Field(pattern=HEX64)
-    descriptor_dim: int = Field(ge=1)
-    scale: float = Field(gt=0.0, le=1.0)
-    size_bytes: int = Field(ge=0)
-    input_name: str = "gray"
-    output_name: str = "descriptors"
-    opset: int = 17
-    preprocess: str = ""
-    pixel_convention: str = ""
-
-
-class ExtractorList(_Model):
-    extractors: list[ExtractorInfo]
 
 
 # ---- session: client → server ------------------------------------------------------------
 
 
-class SessionIntrinsics(_Model):
+class SessionIntrinsics(ProtocolModel):
     """Pinhole intrinsics of the streamed camera (pixels), kept as session metadata."""
 
     width: int = Field(ge=1, le=16384)
@@ -60,7 +31,7 @@ class SessionIntrinsics(_Model):
     cy: float
 
 
-class StartMessage(_Model):
+class StartMessage(ProtocolModel):
     """First message of a session: which features will come, and how to run SLAM on them."""
 
     type: Literal["start"] = "start"
@@ -74,7 +45,7 @@ class StartMessage(_Model):
     intrinsics: SessionIntrinsics | None = None
 
 
-class FinishMessage(_Model):
+class FinishMessage(ProtocolModel):
     """Ends the session: the server builds, signs and registers the map."""
 
     type: Literal["finish"] = "finish"
@@ -87,7 +58,7 @@ client_message = TypeAdapter(ClientMessage)
 # ---- session: server → client ------------------------------------------------------------
 
 
-class ReadyMessage(_Model):
+class ReadyMessage(ProtocolModel):
     """Answer to ``start``: frames may be sent. Frames closer than ``1 / max_fps`` seconds (by
     their timestamps) to the last taken one are skipped, so a client may drop them itself."""
 
@@ -100,7 +71,7 @@ class ReadyMessage(_Model):
     max_frame_bytes: int
 
 
-class PoseMessage(_Model):
+class PoseMessage(ProtocolModel):
     """One processed frame's pose as computed (camera-to-world, metres, OpenCV camera axes).
 
     ``skipped``: frames skipped by the server so far in this session (all reasons).
@@ -120,7 +91,7 @@ class PoseMessage(_Model):
         return np.asarray(self.world_from_cam, dtype=np.float64)
 
 
-class KeyframePose(_Model):
+class KeyframePose(ProtocolModel):
     """A keyframe's pose relocalized against the final map (the evaluated trajectory)."""
 
     index: int
@@ -129,7 +100,7 @@ class KeyframePose(_Model):
     success: bool
 
 
-class FinishedMessage(_Model):
+class FinishedMessage(ProtocolModel):
     """The map is registered for the tenant as ``map_id``; the server then closes (1000)."""
 
     type: Literal["finished"] = "finished"
@@ -143,7 +114,7 @@ class FinishedMessage(_Model):
     keyframe_poses: list[KeyframePose]
 
 
-class ErrorMessage(_Model):
+class ErrorMessage(ProtocolModel):
     """A fatal session error; the server closes with code ``4000 + status`` right after."""
 
     type: Literal["error"] = "error"

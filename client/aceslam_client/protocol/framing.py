@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .wire import KIND_RGBD, MAX_FEATURES, WireError, decode_query, encode_rgbd_query
+from ..errors import WireError
+from .wire import KIND_RGBD, MAX_FEATURES, decode_query, encode_rgbd_query
 
 FRAME_MAGIC = b"ACEF"
 FRAME_VERSION = 1
@@ -41,7 +42,7 @@ class StreamedFrame:
 def encode_frame(
     index: int, timestamp: float, descriptors_ND: np.ndarray, points_cam_N3: np.ndarray, *, max_features: int = MAX_FEATURES
 ) -> bytes:
-    """Bytes of one frame message; raises :class:`~aceslam_client.wire.WireError` on bad input."""
+    """Bytes of one frame message; raises :class:`~aceslam_client.errors.WireError` on bad input."""
     if not 0 <= int(index) < 2**32:
         raise WireError("bad_shape", f"frame index must fit in u32, got {index}")
     if not math.isfinite(float(timestamp)):
@@ -51,7 +52,7 @@ def encode_frame(
 
 
 def decode_frame(data: bytes | bytearray | memoryview, *, max_features: int = MAX_FEATURES) -> StreamedFrame:
-    """Parse a frame message; raises only :class:`~aceslam_client.wire.WireError` (codes of the
+    """Parse a frame message; raises only :class:`~aceslam_client.errors.WireError` (codes of the
     localize request, plus ``bad_magic``/``bad_version``/``truncated`` for the frame header)."""
     buf = memoryview(data).cast("B")
     if len(buf) < FRAME_HEADER_BYTES:

@@ -1,7 +1,7 @@
-"""The localize wire format and the JSON models shared by the server and the light client.
+"""The binary localize request, encoded by the client and the SDK, decoded by the server.
 
-numpy and pydantic only: no torch, no ``aceslam``, no server imports (the light client imports
-this module). Byte-for-byte layout in ``docs/protocol.md``; in short, all little-endian::
+numpy only: no torch, no ``aceslam``, no server imports. Byte-for-byte layout in
+``docs/protocol.md``; in short, all little-endian::
 
     header   16 B   magic b"ACEQ" | version u16 (=1) | kind u16 | N u32 | D u32
     camera          kind 2 only: fx fy cx cy f32 | n_dist u32 (0, 4 or 5) | n_dist × f32
@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+
+from ..errors import WireError
 
 MAGIC = b"ACEQ"
 VERSION = 1
@@ -51,14 +51,6 @@ WIRE_CODES = (
 )
 
 
-class WireError(ValueError):
-    """A localize request that cannot be encoded or decoded; ``code`` is one of :data:`WIRE_CODES`."""
-
-    def __init__(self, code: str, message: str) -> None:
-        super().__init__(message)
-        self.code = code
-
-
 @dataclass(frozen=True)
 class CameraModel:
     """Pinhole intrinsics in pixels plus OpenCV distortion ``(k1, k2, p1, p2[, k3])`` (may be empty)."""
@@ -71,6 +63,7 @@ class CameraModel:
 
     @property
     def K_33(self) -> np.ndarray:
+        """The 3×3 intrinsic matrix (float64, pixels)."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
@@ -246,122 +239,3 @@ def decode_query(data: bytes | bytearray | memoryview, *, max_features: int = MA
     if kind == KIND_RGBD:
         return Query(kind, desc, points_cam_N3=geom)
     return Query(kind, desc, keypoints_N2=geom, camera=camera)
-
-
-# ------------------------------------------------------------------------------------------
-# JSON models (responses)
-# ------------------------------------------------------------------------------------------
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-
-class Timings(_Model):
-    """Server-side milliseconds: wire decode, head prediction, RANSAC / PnP, and the whole request."""
-
-    decode: float
-    predict: float
-    ransac: float
-    total: float
-
-
-class LocalizeResponse(_Model):
-    """Result of one localize request. ``success=False`` (no pose found) is a 200, not an error.
-
-    ``world_from_cam`` 4×4 row-major (camera-to-world, metres, OpenCV camera axes);
-    ``quaternion_xyzw`` and ``translation`` are the same pose (rotation scalar-last, metres).
-    On failure the pose is the identity.
-    """
-
-    success: bool
-    world_from_cam: list[list[float]] = Field(min_length=4, max_length=4)
-    quaternion_xyzw: list[float] = Field(min_length=4, max_length=4)
-    translation: list[float] = Field(min_length=3, max_length=3)
-    inlier_ratio: float = Field(ge=0.0, le=1.0)
-    inliers: int = Field(ge=0)
-    num_features: int = Field(ge=0)
-    map_id: str
-    timings_ms: Timings
-
-    def world_from_cam_44(self) -> np.ndarray:
-        return np.asarray(self.world_from_cam, dtype=np.float64)
-
-
-class ExtractorModel(_Model):
-    id: str
-    weights_sha256: str
-    descriptor_dim: int
-
-
-class MapInfo(_Model):
-    """A registered map's metadata (no weights)."""
-
-    map_id: str
-    size_bytes: int
-    sha256: str
-    created_utc: str
-    uploaded_utc: str
-    producer: str
-    signer_key_id: str | None
-    extractor: ExtractorModel
-    head_kind: str
-    training_stats: dict[str, float | int]
-
-
-class MapList(_Model):
-    maps: list[MapInfo]
-    total: int
-
-
-class Problem(_Model):
-    """RFC 9457 problem details (``application/problem+json``) with a stable machine ``code``."""
-
-    model_config = ConfigDict(frozen=True, extra="allow")
-
-    type: str = "about:blank"
-    title: str
-    status: int
-    detail: str = ""
-    code: str
-
-
-class Health(_Model):
-    status: Literal["ok"] = "ok"
-    version: str
-
-
-class Ready(_Model):
-    ready: bool
-    checks: dict[str, bool]
-
-
-def pose_fields(world_from_cam_44: np.ndarray) -> dict[str, list]:
-    """``world_from_cam`` (4×4 list), ``quaternion_xyzw`` and ``translation`` of a pose, as JSON lists."""
-    T = np.asarray(world_from_cam_44, dtype=np.float64)
-    return {
-        "world_from_cam": T.tolist(),
-        "quaternion_xyzw": rotation_to_quaternion_xyzw(T[:3, :3]).tolist(),
-        "translation": T[:3, 3].tolist(),
-    }
-
-
-def rotation_to_quaternion_xyzw(R_33: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w ≥ 0, of a rotation matrix (Shepperd's method, numerically safe)."""
-    R = np.asarray(R_33, dtype=np.float64)
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 1e-12))
-        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(max(1.0 + R[1, 1] - R[0, 0] - R[2, 2], 1e-12))
-        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(max(1.0 + R[2, 2] - R[0, 0] - R[1, 1], 1e-12))
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.asarray(q, dtype=np.float64)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
