@@ -355,7 +355,7 @@ def inspect_file(path: str | Path, trusted_keys: Mapping[str, Ed25519PublicKey] 
     """
     p = Path(path)
     data = read_map_bytes(p)
-    artifact, header, layout = parse_full(data, trusted_keys, allow_unsigned=True)
+    artifact, header, _ = parse_full(data, trusted_keys, allow_unsigned=True)
     return {
         "path": str(p),
         "file_bytes": len(data),

@@ -1,7 +1,8 @@
 """Files a SLAM run leaves behind: a coloured point cloud (PLY) and a top-view trajectory plot (PNG).
 
-Both writers are atomic: they write a temporary file next to the target and ``os.replace`` it, so
-a reader never sees a half-written file. Plots are drawn with OpenCV (no matplotlib).
+Both writers are atomic (:func:`aceslam.fileio.atomic_write_bytes`: a temporary file next to the
+target, then ``os.replace``), so a reader never sees a half-written file. Plots are drawn with
+OpenCV (no matplotlib).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aceslam.fileio import atomic_write_bytes  # noqa: F401  (re-exported: writers import it from here)
+from aceslam.fileio import atomic_write_bytes
 from aceslam.errors import InputError
 from aceslam.eval.ate import ate_rmse
 from aceslam.io.trajectory import Trajectory

@@ -13,7 +13,8 @@ import numpy as np
 from aceslam.config import KeyframeConfig
 from aceslam.errors import InputError
 from aceslam.eval.ate import ate_rmse
-from aceslam.eval.outputs import atomic_write_bytes, plot_trajectory_png, write_ply
+from aceslam.eval.outputs import plot_trajectory_png, write_ply
+from aceslam.fileio import atomic_write_bytes
 from aceslam.slam.runner import SlamRun
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory, write_tum_trajectory
