@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import torch
-from aceslam.artifact.core import MapArtifact
+from aceslam.artifact import MapArtifact
 from aceslam.config import RansacConfig
 from aceslam.reloc.heads import SceneHead
 from aceslam.reloc.ransac import ransac_pose

@@ -16,9 +16,8 @@ from typing import TypeVar
 import anyio
 import anyio.to_thread
 import torch
-from aceslam.artifact.core import MapArtifact, parse
+from aceslam.artifact import MapArtifact, load_trusted_keys, parse
 from aceslam.device import resolve_device
-from aceslam.artifact.keys import load_trusted_keys
 from aceslam_client.protocol.models import LocalizeResponse, MapInfo, Timings, pose_fields
 from aceslam_client.protocol.wire import KIND_RGBD, decode_query
 

@@ -26,13 +26,14 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+from aceslam.fileio import atomic_write_bytes
+
 from . import AceSlamServerError
 
 log = logging.getLogger(__name__)
 
 BLOB_SUFFIX = ".acemap"
 TMP_PREFIX = ".upload-"
-TMP_SUFFIX = ".tmp"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS tenants (
@@ -85,14 +86,6 @@ class KeyRecord:
 
 class MapExistsError(AceSlamServerError):
     """The tenant already has a map with this id."""
-
-
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 class Storage:
@@ -223,19 +216,9 @@ class Storage:
         return bool(gone)
 
     def _write_blob(self, path: Path, data: bytes) -> None:
-        """Temp file in the final folder → fsync → rename → fsync of the folder."""
+        """Temp file in the final folder → fsync → rename → fsync of the folder (``aceslam.fileio``)."""
         path.parent.mkdir(exist_ok=True, mode=0o700)
-        tmp = path.parent / f"{TMP_PREFIX}{uuid.uuid4().hex}{TMP_SUFFIX}"
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-            _fsync_dir(path.parent)
-        finally:
-            tmp.unlink(missing_ok=True)
+        atomic_write_bytes(path, data, mode=0o600, temp_prefix=TMP_PREFIX)
 
     # --- recovery -----------------------------------------------------------------------------
 

@@ -7,7 +7,7 @@ import struct
 import numpy as np
 import pytest
 
-from aceslam.artifact.core import MAGIC
+from aceslam.artifact import MAGIC
 from aceslam_client.protocol import LocalizeResponse, MapInfo, Problem, encode_rgb_query, encode_rgbd_query
 
 from server_helpers import random_query_arrays, tiny_map
