@@ -75,7 +75,7 @@ _AUTO = object()
 
 
 def assemble(header: dict, blob: bytes, key: Ed25519PrivateKey | None = None, digest: object = _AUTO) -> bytes:
-    """The layout of docs/artifact.md, written independently of aceslam.artifact.core."""
+    """The layout of docs/artifact.md, written independently of aceslam.artifact."""
     header = dict(header, tensors_sha256=hashlib.sha256(blob).hexdigest() if digest is _AUTO else digest)
     hb = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
     prefix = MAGIC + struct.pack("<I", len(hb)) + hb + struct.pack("<Q", len(blob)) + blob
