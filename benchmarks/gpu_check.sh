@@ -17,7 +17,7 @@ timeout 120 .venv/bin/aceslam demo --out "$OUT/demo" --device cuda --no-progress
 if [ -d ../shared/data/tum_fr1_rpy ]; then
   timeout 120 .venv/bin/aceslam run --tum ../shared/data/tum_fr1_rpy --out "$OUT/rpy" --device cuda --no-progress || echo "fr1/rpy FAILED"
 fi
-timeout 90 $PY benchmarks/profile.py --device cuda --json "$OUT/profile.json" || echo "profile FAILED"
+timeout 90 $PY benchmarks/stage_profile.py --device cuda --json "$OUT/profile.json" || echo "profile FAILED"
 $PY - "$OUT" <<'PY'
 import json, sys
 from pathlib import Path

@@ -17,8 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-# benchmarks/profile.py must not shadow the stdlib module torch imports
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from aceslam.eval.ate import ate_rmse
 from aceslam.geometry import invert_pose

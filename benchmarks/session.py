@@ -24,8 +24,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-# benchmarks/profile.py would shadow the standard library's profile (imported by torch): drop this folder
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "benchmarks"]
 sys.path.insert(0, str(ROOT / "examples"))
 
 from _common import local_server, stream_realtime  # noqa: E402

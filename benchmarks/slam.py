@@ -20,9 +20,6 @@ from pathlib import Path
 
 import torch
 
-# appended, not prepended: benchmarks/profile.py must not shadow the stdlib module torch imports
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-sys.path.append(str(Path(__file__).resolve().parent))
 
 from aceslam.errors import InputError  # noqa: E402
 from aceslam.eval.ate import ate_rmse  # noqa: E402

@@ -9,7 +9,7 @@ than 100%: read each against its own thread (``thread`` column).
 ``--long N`` adds the constant-cost check: a real-time run over an N-frame synthetic sweep, with
 the median ms per cycle around frame 100 and around frame N (target: within 10%).
 
-    python benchmarks/profile.py [--tum DIR] [--max-frames N] [--preset cpu-fast] [--long 1000] [--json OUT]
+    python benchmarks/stage_profile.py [--tum DIR] [--max-frames N] [--preset cpu-fast] [--long 1000] [--json OUT]
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from pathlib import Path
 
 # this file is named like the stdlib's `profile` (which torch imports via cProfile): take its own
 # folder off the import path before anything imports it
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
