@@ -73,3 +73,29 @@ def test_moving_content_is_masked_out_of_the_map():
     assert ate_rmse(gt, run.keyframe_trajectory).rmse_m < 0.05
     # the results say how much of each frame moved
     assert any(r.static_share < 1.0 for r in run.online)
+
+
+def test_an_injected_pose_source_sets_the_poses_the_map_trains_on():
+    """The oracle benchmark's pose source: keyframes keep their ground-truth poses (the mapper
+    does not move them), the online results stay the tracked poses, and finalize reports progress."""
+    from aceslam.geometry import invert_pose
+
+    seq = SyntheticSequence(preset("demo", num_frames=12, width=320, height=240, fx=262.5, fy=262.5))
+    gt = seq.ground_truth.world_from_cam_F44
+    first_from_world = invert_pose(gt[0])
+
+    class GroundTruth:
+        moves_poses = False
+
+        def pose(self, feats, tracked_world_from_cam):
+            return first_from_world @ gt[feats.index]
+
+    steps = []
+    cfg = _offline(mapping={"bootstrap_steps": 10}, finalize={"steps": 48})
+    run = run_slam(seq, cfg, poses=GroundTruth(), finalize_progress=lambda done, total: steps.append((done, total)))
+    assert len(run.system.keyframes) >= 3
+    for kf in run.system.keyframes:
+        assert np.allclose(kf.world_from_cam, first_from_world @ gt[kf.features.index])
+    tracked = np.stack([r.world_from_cam for r in run.online])
+    assert not np.allclose(tracked[1:], np.stack([first_from_world @ g for g in gt[1:]]))  # tracking is not exact
+    assert steps[-1] == (48, 48) and [d for d, _ in steps] == sorted(d for d, _ in steps)
