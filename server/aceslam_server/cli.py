@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -75,20 +73,17 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
 
 
 def cmd_trust_add(args: argparse.Namespace) -> int:
+    from aceslam.artifact import key_id, load_public_key
     from aceslam.errors import KeyFileError
-    from aceslam.artifact.keys import key_id, load_public_key
+    from aceslam.fileio import atomic_write_bytes
 
     try:
         pub = load_public_key(args.pub)
     except KeyFileError as e:
         return _fail(str(e))
-    folder = _settings(args).trusted_dir
-    folder.mkdir(parents=True, exist_ok=True)
     kid = key_id(pub)
-    dest = folder / f"{kid}.pub"
-    tmp = folder / f".{kid}.pub.tmp"
-    shutil.copyfile(args.pub, tmp)
-    os.replace(tmp, dest)
+    dest = _settings(args).trusted_dir / f"{kid}.pub"
+    atomic_write_bytes(dest, args.pub.read_bytes())  # the file as given, byte for byte
     print(f"trusted signer {kid} ({dest})")
     return 0
 
@@ -100,28 +95,33 @@ def _fail(message: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aceslam-server", description="ACE-SLAM relocalization server")
-    sub = p.add_subparsers(dest="command", required=True)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     data = argparse.ArgumentParser(add_help=False)
-    data.add_argument("--data-dir", type=Path, help="overrides ACESLAM_DATA_DIR")
+    data.add_argument("--data-dir", type=Path, metavar="DIR",
+                      help="where keys, maps and trusted signers live (default: $ACESLAM_DATA_DIR, else ./aceslam-data)")
 
-    s = sub.add_parser("serve", parents=[data], help="run the HTTP server")
-    s.add_argument("--host", default="127.0.0.1")
-    s.add_argument("--port", type=int, default=8000)
+    s = sub.add_parser("serve", parents=[data], help="run the HTTP server",
+                       description="Run the HTTP server (other settings: ACESLAM_* environment variables, docs).")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on; 0.0.0.0 listens on every interface (default: 127.0.0.1, this machine only)")
+    s.add_argument("--port", type=int, default=8000, help="TCP port to listen on (default: 8000)")
     s.add_argument("--access-log", action="store_true", help="log one line per request (paths only, never bodies)")
     s.set_defaults(func=cmd_serve)
 
-    keys = sub.add_parser("keys", help="API keys").add_subparsers(dest="keys_command", required=True)
-    kc = keys.add_parser("create", parents=[data], help="create an API key (printed once)")
-    kc.add_argument("--tenant", required=True)
+    keys = sub.add_parser("keys", help="API keys").add_subparsers(dest="keys_command", required=True, metavar="COMMAND")
+    kc = keys.add_parser("create", parents=[data], help="create an API key (printed once)",
+                         description="Create an API key for a tenant; the key is printed once on stdout and stored hashed.")
+    kc.add_argument("--tenant", required=True, help="the tenant the key acts for (maps are per tenant)")
     kc.add_argument("--scopes", required=True, help="comma-separated: maps:write,maps:read,localize,sessions")
     kc.set_defaults(func=cmd_keys_create)
     kr = keys.add_parser("revoke", parents=[data], help="revoke an API key")
     kr.add_argument("key", help="the key, or its first 10 characters")
     kr.set_defaults(func=cmd_keys_revoke)
 
-    trust = sub.add_parser("trust", help="trusted map signers").add_subparsers(dest="trust_command", required=True)
-    ta = trust.add_parser("add", parents=[data], help="trust a signer's public key (.pub)")
-    ta.add_argument("pub", type=Path)
+    trust = sub.add_parser("trust", help="trusted map signers").add_subparsers(dest="trust_command", required=True, metavar="COMMAND")
+    ta = trust.add_parser("add", parents=[data], help="trust a signer's public key (.pub)",
+                          description="Trust a signer: the server accepts uploaded maps signed with this key.")
+    ta.add_argument("pub", type=Path, help="the signer's Ed25519 public key (.pub, PEM)")
     ta.set_defaults(func=cmd_trust_add)
     return p
 

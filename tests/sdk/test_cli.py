@@ -122,6 +122,51 @@ def test_bad_max_frames(small_tum, tmp_path, capsys):
 def test_console_script_reports_errors_without_traceback(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "aceslam.cli", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True, timeout=900,  # a guard against a hang, not a speed check
     )
     assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.startswith("error:")
+
+
+def test_run_needs_out_and_demo_has_a_default(small_tum, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["run", "--tum", str(small_tum)])
+    assert e.value.code == 2 and "--out" in capsys.readouterr().err
+    from aceslam.cli.app import DEMO_OUT, build_parser
+
+    assert build_parser().parse_args(["demo"]).out == DEMO_OUT
+
+
+def test_help_gives_every_option_a_text_and_its_default(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # unwrapped
+    assert "--tum DIR --out DIR [" in text  # --out is not shown as optional
+    for needle in ("--head {trimlp,hommlp} map network", "(default: trimlp)", "(default: xfeat)", "(default: auto)",
+                   "random seed of the SLAM run", "(default: 0)", "use only the first N frames (default: all)"):
+        assert needle in text, needle
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    assert "(default: aceslam-demo)" in " ".join(capsys.readouterr().out.split())
+
+
+def test_finalize_progress_is_passed_where_run_slam_takes_it():
+    from aceslam.cli.app import _takes_finalize_progress
+    from aceslam.slam.runner import run_slam
+
+    assert not _takes_finalize_progress(lambda sequence, config, progress=None: None)
+    assert _takes_finalize_progress(lambda sequence, config, progress=None, finalize_progress=None: None)
+    assert _takes_finalize_progress(run_slam)  # the SDK's (issue 18)
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_demo_announces_its_frames_and_can_delete_them(tmp_path, capsys, monkeypatch, keep):
+    import aceslam.cli.app as app
+
+    seen = []
+    monkeypatch.setattr(app, "_run_and_report", lambda sequence, args: seen.append(len(sequence)) or 0)
+    flag = "--keep-frames" if keep else "--no-keep-frames"
+    assert main(["demo", "--scene", "tiny", "--max-frames", "3", "--out", str(tmp_path), "--no-progress", flag]) == 0
+    err = capsys.readouterr().err
+    folder = tmp_path / "synthetic-orbit-s0"
+    assert seen == [3] and f"rendered 3 frames of 'synthetic-orbit-s0' into {folder} (" in err and " MB, " in err
+    assert folder.is_dir() == keep

@@ -108,3 +108,25 @@ def test_relocalize_excludes_the_keyframes_of_a_trajectory(keys_dir, tmp_path, c
                  "--exclude", str(tmp_path / "kf.txt"), "--trusted", str(keys_dir / "signing_key.pub")]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["queries"] == 1 and summary["excluded"] == 2
+
+
+def test_verify_of_a_missing_file_is_bad_input_not_tampered(keys_dir, tmp_path, capsys):
+    assert main(["verify", str(tmp_path / "nope.acemap"), "--trusted", str(keys_dir / "signing_key.pub")]) == 2
+    assert "nope.acemap" in _one_line(capsys.readouterr().err)
+
+
+def test_inspect_into_a_closed_pipe_exits_quietly(tmp_path):
+    """``aceslam inspect MAP | head``: the reader goes away before the output is written."""
+    import os
+    import subprocess
+    import sys
+
+    m = _map_file(tmp_path / "m.acemap", None)
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader is gone before the CLI writes a byte
+    try:
+        p = subprocess.run([sys.executable, "-m", "aceslam.cli", "inspect", str(m)], stdout=write_end,
+                           stderr=subprocess.PIPE, text=True, timeout=900)
+    finally:
+        os.close(write_end)
+    assert p.returncode == 141 and p.stderr == "", p.stderr

@@ -12,49 +12,61 @@ import numpy as np
 from aceslam.errors import InputError
 
 
-def add_map_commands(sub: argparse._SubParsersAction) -> None:
-    keys = sub.add_parser("keys", help="signing keys")
-    ksub = keys.add_subparsers(dest="keys_command", required=True)
-    gen = ksub.add_parser("generate", help="write DIR/signing_key.pem (0600) and DIR/signing_key.pub")
-    gen.add_argument("--out", type=Path, required=True)
-    gen.add_argument("--overwrite", action="store_true")
+def add_map_commands(sub: argparse._SubParsersAction, formatter: type[argparse.HelpFormatter] = argparse.HelpFormatter) -> None:
+    def command(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help, description=description or help[0].upper() + help[1:] + ".", formatter_class=formatter)
 
-    sign = sub.add_parser("sign", help="sign a map file with a private key")
-    sign.add_argument("map", type=Path)
-    sign.add_argument("--key", type=Path, required=True)
+    trusted_help = "trusted .pub files or folders of them (default: your own public key)"
+    unsigned_help = "accept unsigned or unknown-signer maps"
 
-    ver = sub.add_parser("verify", help="verify a map against trusted public keys (exit 3 when invalid)")
-    ver.add_argument("map", type=Path)
+    keys = command("keys", "signing keys")
+    ksub = keys.add_subparsers(dest="keys_command", required=True, metavar="COMMAND")
+    gen = ksub.add_parser("generate", help="write DIR/signing_key.pem (0600) and DIR/signing_key.pub", formatter_class=formatter,
+                          description="Write a new Ed25519 key pair: DIR/signing_key.pem (private, mode 0600) and DIR/signing_key.pub.")
+    gen.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the key pair (created when missing)")
+    gen.add_argument("--overwrite", action="store_true", help="replace existing key files")
+
+    sign = command("sign", "sign a map file with a private key", "Sign a map file in place with a private key.")
+    sign.add_argument("map", type=Path, help="the .acemap file")
+    sign.add_argument("--key", type=Path, required=True, metavar="PEM", help="Ed25519 private key (PEM)")
+
+    ver = command("verify", "verify a map against trusted public keys (exit 3 when invalid)",
+                  "Verify a map's signature and contents against trusted public keys: exit 0 when valid, 3 when "
+                  "tampered, unsigned or signed by another key, 2 when the file cannot be read.")
+    ver.add_argument("map", type=Path, help="the .acemap file")
     ver.add_argument("--trusted", type=Path, nargs="+", required=True, help=".pub files or folders of them")
 
-    ins = sub.add_parser("inspect", help="print a map's metadata as JSON (no weights)")
-    ins.add_argument("map", type=Path)
-    ins.add_argument("--trusted", type=Path, nargs="*", default=None)
+    ins = command("inspect", "print a map's metadata as JSON (no weights)")
+    ins.add_argument("map", type=Path, help="the .acemap file")
+    ins.add_argument("--trusted", type=Path, nargs="*", default=None, help="also check the signature against these .pub files")
 
-    rel = sub.add_parser("relocalize", help="relocalize every K-th frame of a TUM folder against a map")
-    rel.add_argument("--map", type=Path, required=True)
-    rel.add_argument("--tum", type=Path, required=True)
-    rel.add_argument("--out", type=Path, required=True)
-    rel.add_argument("--every", type=int, default=1)
-    rel.add_argument("--trusted", type=Path, nargs="*", default=None, help="trusted .pub files (default: your own key)")
-    rel.add_argument("--allow-unsigned", action="store_true", help="accept unsigned or unknown-signer maps")
-    rel.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    rel.add_argument("--max-frames", type=int, default=None)
-    rel.add_argument("--exclude", type=Path, default=None,
+    rel = command("relocalize", "relocalize every K-th frame of a TUM folder against a map",
+                  "Relocalize every K-th frame of a TUM-layout folder against a map; writes OUT/poses.txt and "
+                  "OUT/summary.json (with recall and median errors when the folder has ground truth).")
+    rel.add_argument("--map", type=Path, required=True, help="the .acemap file")
+    rel.add_argument("--tum", type=Path, required=True, metavar="DIR", help="TUM-layout folder of the query frames")
+    rel.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    rel.add_argument("--every", type=int, default=1, metavar="K", help="query every K-th frame")
+    rel.add_argument("--trusted", type=Path, nargs="*", default=None, help=trusted_help)
+    rel.add_argument("--allow-unsigned", action="store_true", help=unsigned_help)
+    rel.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where torch runs; auto = CUDA when available")
+    rel.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames (default: all)")
+    rel.add_argument("--exclude", type=Path, default=None, metavar="TRAJECTORY",
                      help="TUM trajectory whose timestamps are skipped (e.g. the run's trajectory.txt: its keyframes)")
 
-    onx = sub.add_parser("export-onnx", help="write the feature extractor (and a map's head) as ONNX")
-    onx.add_argument("--out", type=Path, required=True)
+    onx = command("export-onnx", "write the feature extractor (and a map's head) as ONNX")
+    onx.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     onx.add_argument("--map", type=Path, default=None, help="also export this map's head; its extractor is used")
-    onx.add_argument("--trusted", type=Path, nargs="*", default=None, help="trusted .pub files (default: your own key)")
-    onx.add_argument("--allow-unsigned", action="store_true", help="accept unsigned or unknown-signer maps")
+    onx.add_argument("--trusted", type=Path, nargs="*", default=None, help=trusted_help)
+    onx.add_argument("--allow-unsigned", action="store_true", help=unsigned_help)
     onx.add_argument("--features", choices=("xfeat", "ace"), default="xfeat", help="extractor when no --map is given")
-    onx.add_argument("--ace-weights", type=Path, default=None)
-    onx.add_argument("--feature-scale", type=float, default=None, help="resize factor recorded for the device")
+    onx.add_argument("--ace-weights", type=Path, default=None, help="ACE encoder weights for --features ace")
+    onx.add_argument("--feature-scale", type=float, default=None,
+                     help="resize factor recorded for the device (default: the map's, else the SDK default)")
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    from aceslam.artifact.keys import generate_keypair, key_id, load_public_key
+    from aceslam.artifact import generate_keypair, key_id, load_public_key
 
     priv, pub = generate_keypair(args.out, overwrite=args.overwrite)
     print(f"wrote {priv} (private, mode 0600) and {pub}; key id {key_id(load_public_key(pub))}")
@@ -62,8 +74,7 @@ def cmd_keys(args: argparse.Namespace) -> int:
 
 
 def cmd_sign(args: argparse.Namespace) -> int:
-    from aceslam.artifact.core import sign_file
-    from aceslam.artifact.keys import key_id, load_private_key
+    from aceslam.artifact import key_id, load_private_key, sign_file
 
     key = load_private_key(args.key)
     art = sign_file(args.map, key)
@@ -72,8 +83,7 @@ def cmd_sign(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    from aceslam.artifact.core import verify_file
-    from aceslam.artifact.keys import load_trusted_keys
+    from aceslam.artifact import load_trusted_keys, verify_file
 
     art = verify_file(args.map, load_trusted_keys(args.trusted))
     print(f"valid: map {art.map_id} signed by {art.signer_key_id}")
@@ -81,8 +91,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    from aceslam.artifact.core import inspect_file
-    from aceslam.artifact.keys import load_trusted_keys
+    from aceslam.artifact import inspect_file, load_trusted_keys
 
     trusted = load_trusted_keys(args.trusted) if args.trusted else None
     print(json.dumps(inspect_file(args.map, trusted), indent=2))
@@ -90,7 +99,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _own_public_keys() -> list[Path]:
-    from aceslam.artifact.keys import default_user_key
+    from aceslam.artifact import default_user_key
 
     _, path, _ = default_user_key()
     pub = Path(path).with_suffix(".pub")
@@ -100,7 +109,7 @@ def _own_public_keys() -> list[Path]:
 def cmd_relocalize(args: argparse.Namespace) -> int:
     from aceslam.eval.ate import pose_aligned_errors, recall
     from aceslam.artifact.maps import load_map
-    from aceslam.eval.outputs import atomic_write_bytes
+    from aceslam.fileio import atomic_write_bytes
     from aceslam.io.trajectory import poses_from_list, write_tum_trajectory
     from aceslam.io.tum import TumSequence
 
@@ -180,7 +189,7 @@ def cmd_export_onnx(args: argparse.Namespace) -> int:
     model, info = export_extractor(args.out, config)
     print(f"wrote {model} (extractor {info.extractor_id}, onnx sha256 {info.onnx_sha256})")
     if scene_map is not None:
-        from aceslam.artifact.core import check_extractor
+        from aceslam.artifact import check_extractor
 
         check_extractor(scene_map.artifact, info.extractor_id, info.weights_sha256, info.descriptor_dim)
         print(f"wrote {export_head(args.out, scene_map.artifact)} (map {scene_map.map_id})")
