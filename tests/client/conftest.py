@@ -1,8 +1,12 @@
 """Fixtures of the client tests: an exported extractor, a synthetic sequence, one real server
-(uvicorn subprocess on 127.0.0.1) with keys made by the server CLI, and a trusted signer."""
+(uvicorn subprocess on 127.0.0.1) with keys made by the server CLI, a trusted signer, and a fresh
+venv with only the client distribution installed."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -69,3 +73,30 @@ def live(tmp_path_factory) -> Live:
 @pytest.fixture(scope="session")
 def cache_dir(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("client-cache")
+
+
+CLIENT_DIR = Path(__file__).resolve().parents[2] / "client"
+
+
+@pytest.fixture(scope="session")
+def client_only_venv(tmp_path_factory) -> Path:
+    """The python of a fresh venv holding only the ``aceslam-client`` distribution (and its
+    dependencies): ``pip install client/`` as a user would, not editable, not the root project.
+
+    pip uses its configured index as is; its own network timeout and retries bound the install.
+    It installs from a copy of ``client/``, so a build never writes into the working tree (and
+    never ships a stale ``build/lib`` module).
+    """
+    root = tmp_path_factory.mktemp("client-only")
+    source = root / "client"
+    shutil.copytree(CLIENT_DIR, source, ignore=shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__"))
+    venv = root / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, capture_output=True)
+    python = venv / "bin" / "python"
+    r = subprocess.run(
+        [str(python), "-m", "pip", "install", "-q", str(source)],
+        capture_output=True, text=True, cwd=root,
+    )
+    if r.returncode != 0:
+        pytest.fail(f"pip install {source} failed ({r.returncode}):\n{(r.stdout + r.stderr)[-3000:]}")
+    return python

@@ -15,16 +15,8 @@ from __future__ import annotations
 
 from ..errors import WireError
 from .framing import StreamedFrame, decode_frame, encode_frame
-from .messages import (
-    ErrorMessage,
-    FinishedMessage,
-    FinishMessage,
-    KeyframePose,
-    PoseMessage,
-    ReadyMessage,
-    SessionIntrinsics,
-    StartMessage,
-)
+from .messages import ErrorMessage, FinishedMessage, FinishMessage, KeyframePose, PoseMessage, ReadyMessage
+from .messages import SessionIntrinsics, StartMessage
 from .models import ExtractorInfo, ExtractorList, Health, LocalizeResponse, MapInfo, MapList, Problem, Ready, Timings
 from .wire import CameraModel, Query, decode_query, encode_rgb_query, encode_rgbd_query
 

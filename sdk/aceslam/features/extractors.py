@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.config import FeatureConfig
 from aceslam.errors import ExtractorError, InputError
+from aceslam.geometry import cell_centres, unproject  # numpy, shared with the light client
 from aceslam.timing import StageTimer
 
 log = logging.getLogger(__name__)
@@ -67,19 +68,6 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
-
-
-def unproject(pixels_N2: np.ndarray, depth_N: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    """Pixels (x, y) + depth (metres, z) → camera-frame points ``(N, 3)``; undistorts when needed."""
-    if intr.has_distortion:
-        pts = cv2.undistortPoints(
-            pixels_N2.reshape(-1, 1, 2).astype(np.float64), intr.K_33, np.asarray(intr.dist, np.float64)
-        ).reshape(-1, 2)
-    else:
-        pts = np.stack(
-            [(pixels_N2[:, 0] - intr.cx) / intr.fx, (pixels_N2[:, 1] - intr.cy) / intr.fy], axis=1
-        )
-    return np.concatenate([pts * depth_N[:, None], depth_N[:, None]], axis=1).astype(np.float32)
 
 
 def sample_depth_and_color(frame: RGBDFrame, pixels_N2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -192,9 +180,8 @@ class _XFeatBase(Extractor):
 
 
 def _cell_centres(gh: int, gw: int, device: torch.device) -> torch.Tensor:
-    """Pixel (x, y) of every 8×8 cell centre, row-major ``(gh*gw, 2)`` (in the resized image)."""
-    ys, xs = torch.meshgrid(torch.arange(gh, device=device), torch.arange(gw, device=device), indexing="ij")
-    return torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1).float() * 8 + 3.5
+    """Pixel (x, y) of every 8×8 cell centre, row-major ``(gh*gw, 2)`` float32 (in the resized image)."""
+    return torch.from_numpy(cell_centres(gh, gw)).to(device)
 
 
 class XFeatDense(_XFeatBase):
