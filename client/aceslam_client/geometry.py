@@ -22,11 +22,16 @@ CELL = 8
 class Pinhole(Protocol):
     """Intrinsics in pixels: the client's ``CameraModel`` and the SDK's ``Intrinsics`` both fit."""
 
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    dist: tuple[float, ...]  # OpenCV (k1, k2, p1, p2[, k3]) or empty
+    @property
+    def fx(self) -> float: ...
+    @property
+    def fy(self) -> float: ...
+    @property
+    def cx(self) -> float: ...
+    @property
+    def cy(self) -> float: ...
+    @property
+    def dist(self) -> tuple[float, ...]: ...  # OpenCV (k1, k2, p1, p2[, k3]) or empty
 
     @property
     def K_33(self) -> np.ndarray: ...

@@ -13,11 +13,11 @@ from typing import Callable
 
 import torch
 
-from aceslam.config import SlamConfig
+from aceslam.config import Mode, SlamConfig
 from aceslam.errors import ConfigError
 
 
-def cpu_fast(mode: str = "realtime") -> SlamConfig:
+def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
     """The CPU default. In real time, a cheaper head and relocalization buy map steps; offline,
     where steps are not scarce, the default (grid 16) head is kept (docs/design.md#presets)."""
     if mode == "offline":
@@ -31,7 +31,7 @@ def cpu_fast(mode: str = "realtime") -> SlamConfig:
     )
 
 
-def gpu(mode: str = "realtime") -> SlamConfig:
+def gpu(mode: Mode = "realtime") -> SlamConfig:
     """CUDA: full-resolution features, larger batches and windows (not measured on a GPU yet)."""
     return SlamConfig(preset="gpu", device="cuda", mode=mode).with_overrides(
         features={"scale": 1.0, "num_threads": 1},
@@ -42,7 +42,7 @@ def gpu(mode: str = "realtime") -> SlamConfig:
     )
 
 
-def accurate(mode: str = "offline") -> SlamConfig:
+def accurate(mode: Mode = "offline") -> SlamConfig:
     """Offline quality: full-resolution features, more cycles per frame."""
     return SlamConfig(preset="accurate", mode=mode).with_overrides(
         features={"scale": 1.0},
@@ -50,7 +50,7 @@ def accurate(mode: str = "offline") -> SlamConfig:
     )
 
 
-def crowd(mode: str = "offline") -> SlamConfig:
+def crowd(mode: Mode = "offline") -> SlamConfig:
     """``cpu-fast`` for people-filled sessions whatever the camera does (offline; real time keeps
     the moving mask off): a frame mostly on moving content becomes a keyframe only after a 1 s wait,
     even when the camera was moving fast as the view filled (the default waits only for a slow

@@ -17,7 +17,7 @@ from aceslam.artifact.keys import default_user_key, load_private_key, load_trust
 from aceslam.artifact.model import MapArtifact, build_artifact
 from aceslam.artifact.read import check_extractor, load_map_file
 from aceslam.artifact.write import save_map
-from aceslam.config import QUERY_REFINE_ITERATIONS, FeatureConfig, RansacConfig
+from aceslam.config import QUERY_REFINE_ITERATIONS, FeatureConfig, FeatureKind, RansacConfig
 from aceslam.device import resolve_device
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.io.camera import Intrinsics, RGBDFrame
@@ -25,7 +25,7 @@ from aceslam.reloc.ransac import RelocResult, ransac_pose
 
 log = logging.getLogger(__name__)
 
-_EXTRACTOR_KIND = {"xfeat-dense": "xfeat", "xfeat-sparse": "xfeat-sparse", "ace-encoder": "ace"}
+_EXTRACTOR_KIND: dict[str, FeatureKind] = {"xfeat-dense": "xfeat", "xfeat-sparse": "xfeat-sparse", "ace-encoder": "ace"}
 
 
 def signing_key_for(path: Path | None):
@@ -70,9 +70,9 @@ class SceneMap:
         self.artifact = artifact
         self.device = device
         self.head = artifact.to_head(device).eval()
-        kind = _EXTRACTOR_KIND.get(artifact.extractor.id)
+        kind = _EXTRACTOR_KIND.get(artifact.extractor.id, "xfeat")
         scale = float(artifact.training_stats.get("feature_scale", 0.5))
-        self.feature_config = feature_config or FeatureConfig(kind=kind or "xfeat", scale=scale)
+        self.feature_config = feature_config or FeatureConfig(kind=kind, scale=scale)
         self.ransac = ransac or RansacConfig(refine_iterations=QUERY_REFINE_ITERATIONS)
         self.generator = torch.Generator().manual_seed(seed)
         self._extractor: Extractor | None = None

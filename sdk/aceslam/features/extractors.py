@@ -20,6 +20,7 @@ import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -307,7 +308,11 @@ class AceEncoder(Extractor):
         return feats.reshape(d, -1).T, _cell_centres(gh, gw, feats.device)
 
 
-_EXTRACTORS = {"xfeat": XFeatDense, "xfeat-sparse": XFeatSparse, "ace": AceEncoder}
+_EXTRACTORS: dict[str, Callable[[FeatureConfig, torch.device, StageTimer | None], Extractor]] = {
+    "xfeat": XFeatDense,
+    "xfeat-sparse": XFeatSparse,
+    "ace": AceEncoder,
+}
 
 
 def build_extractor(config: FeatureConfig, device: torch.device, timer: StageTimer | None = None) -> Extractor:

@@ -22,12 +22,13 @@ import logging
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from aceslam.config import FeatureConfig
 from aceslam.errors import ExtractorError, InputError
-from aceslam.features.extractors import Extractor, build_extractor
+from aceslam.features.extractors import AceEncoder, Extractor, XFeatDense, build_extractor
 from aceslam.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
@@ -63,7 +64,7 @@ class ExtractorModelInfo:
 class _DescriptorMapModule(torch.nn.Module):
     """Wraps an extractor's ``descriptor_map`` so the exporter sees one forward()."""
 
-    def __init__(self, extractor: Extractor) -> None:
+    def __init__(self, extractor: XFeatDense | AceEncoder) -> None:
         super().__init__()
         self.extractor = extractor
         self.net = extractor.net  # registers the weights as a submodule
@@ -73,7 +74,7 @@ class _DescriptorMapModule(torch.nn.Module):
 
 
 def _onnx_bytes(module: torch.nn.Module, example: torch.Tensor, names: tuple[str, str], dynamic: dict) -> bytes:
-    sink = io.BytesIO()  # the model goes to disk in one atomic write
+    sink: Any = io.BytesIO()  # the model goes to disk in one atomic write (the exporter takes file objects)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the exporter's deprecation and tracer chatter
         torch.onnx.export(
@@ -91,7 +92,7 @@ def _onnx_bytes(module: torch.nn.Module, example: torch.Tensor, names: tuple[str
 
 def export_extractor_bytes(extractor: Extractor) -> bytes:
     """The ONNX model of a dense extractor's ``descriptor_map`` (see module docstring)."""
-    if not hasattr(extractor, "descriptor_map"):
+    if not isinstance(extractor, (XFeatDense, AceEncoder)):
         raise ExtractorError(
             f"ONNX export supports dense extractors (xfeat-dense, ace-encoder), not {extractor.extractor_id!r}"
         )

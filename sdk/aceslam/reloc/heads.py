@@ -22,6 +22,9 @@ from aceslam.config import HeadConfig
 class SceneHead(nn.Module):
     """Common base: holds the scene centre and extent (world frame, metres)."""
 
+    centre_3: torch.Tensor  # buffers (declared for the type checker)
+    half_extent: torch.Tensor
+
     def __init__(self, descriptor_dim: int, config: HeadConfig) -> None:
         super().__init__()
         self.descriptor_dim = descriptor_dim
@@ -35,6 +38,9 @@ class SceneHead(nn.Module):
 
 
 class TriMLP(SceneHead):
+    basis_r: torch.Tensor
+    basis_pairs: torch.Tensor
+
     def __init__(self, descriptor_dim: int, config: HeadConfig) -> None:
         super().__init__(descriptor_dim, config)
         r, h = config.grid, config.hidden

@@ -68,7 +68,7 @@ def ransac_pose(
         keep = torch.randperm(n, generator=generator, device=_gen_device(generator))[: config.max_points].to(dev)
         points_cam_N3, points_world_N3 = points_cam_N3[keep], points_world_N3[keep]
         n = config.max_points
-    if n_extra:
+    if n_extra and extra_cam_K3 is not None and extra_world_K3 is not None:
         if n_extra > config.max_points:
             keep = torch.randperm(n_extra, generator=generator, device=_gen_device(generator))[: config.max_points].to(dev)
             extra_cam_K3, extra_world_K3 = extra_cam_K3[keep], extra_world_K3[keep]

@@ -74,6 +74,7 @@ class Tracker:
 
     def matches(self, a: FrameFeatures, b: FrameFeatures) -> tuple[torch.Tensor, torch.Tensor]:
         """Mutual nearest-neighbour matches of two frames' tracking keypoints (indices in a, in b)."""
+        assert a.track_descriptors_KD is not None and b.track_descriptors_KD is not None
         return mutual_matches(a.track_descriptors_KD, b.track_descriptors_KD, self.config.tracking.match_min_similarity)
 
     def priors(self, latest: Keyframe | None, previous: Keyframe | None, timestamp: float) -> np.ndarray | None:

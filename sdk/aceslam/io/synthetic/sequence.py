@@ -41,7 +41,7 @@ class SyntheticSequence(RGBDSequence):
         keep_out = []  # the person's whole lane, whether or not the person is shown
         if self._path is not None:
             A, B = self._path[:2]
-            half = (PERSON_HALF_3[0] + 0.1, PERSON_HALF_3[1], np.linalg.norm(B - A) / 2 + PERSON_HALF_3[2] + 0.1)
+            half = (PERSON_HALF_3[0] + 0.1, PERSON_HALF_3[1], float(np.linalg.norm(B - A)) / 2 + PERSON_HALF_3[2] + 0.1)
             keep_out = [Box(tuple((A + B) / 2 + [0, PERSON_HALF_3[1], 0]), half, person_box(self._path, 0).yaw)]
         self.objects: tuple[Box, ...] = tuple(place_objects(cfg, self._poses[:, :3, 3], keep_out))
         room = Box((0.0, cfg.room_size_m[1] / 2, 0.0), tuple(np.divide(cfg.room_size_m, 2)))
@@ -83,7 +83,9 @@ class SyntheticSequence(RGBDSequence):
             depth[depth > cfg.depth_max_m] = 0.0
         if cfg.jpeg_quality > 0:
             _, buf = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
-            rgb = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1])
+            decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+            assert decoded is not None  # our own encoding
+            rgb = np.ascontiguousarray(decoded[..., ::-1])
         return RGBDFrame(i, float(self._t[i]), rgb, depth)
 
     def _textures(self) -> tuple[np.ndarray, np.ndarray]:

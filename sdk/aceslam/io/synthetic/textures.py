@@ -108,7 +108,7 @@ def _surface_texture(rng, face: tuple, s: float, kind: str) -> np.ndarray:
     density = {"wall": 2.0, "floor": 0.6, "ceiling": 0.4}.get(kind, 6.0)  # per m²
     _decorate(rng, img, s, max(1, int(rng.poisson(density * face[4] * face[5]))))
     if kind == "person" and abs(face[3][1]) < 0.5:  # face/skin band on top, dark trousers below
-        img[: int(0.25 / s)] = 0.6 * img[: int(0.25 / s)] + np.float32([0.34, 0.26, 0.2])
+        img[: int(0.25 / s)] = 0.6 * img[: int(0.25 / s)] + np.array([0.34, 0.26, 0.2], np.float32)
         img[int(0.9 / s):] *= 0.35
     return img
 
