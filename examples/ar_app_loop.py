@@ -17,8 +17,19 @@ import argparse
 
 import cv2
 import numpy as np
-from _common import add_sequence_args, add_server_args, server_or_local, stream_realtime, synthetic
 
+from _common import (
+    FINISH_TIMEOUT_S,
+    ExampleError,
+    add_sequence_args,
+    add_server_args,
+    add_stream_args,
+    note,
+    run_example,
+    server_or_local,
+    stream_realtime,
+)
+from _frames import synthetic
 from aceslam_client import Client, poses
 
 ANCHOR_IN_MAP = np.array([0.0, 0.0, 1.5])  # 1.5 m in front of the first mapped camera
@@ -61,7 +72,14 @@ def map_to_ground_truth(result, gt) -> np.ndarray:
     from aceslam.eval.ate import pose_aligned_errors
     from aceslam.io.trajectory import poses_from_list
 
-    est = poses_from_list([k.timestamp for k in result.keyframe_poses], [np.asarray(k.world_from_cam) for k in result.keyframe_poses])
+    est = poses_from_list(
+        [k.timestamp for k in result.keyframe_poses], [np.asarray(k.world_from_cam) for k in result.keyframe_poses]
+    )
+    if len(est) < 3:
+        raise ExampleError(
+            f"the mapping session made {len(est)} keyframes (3 needed to place its map; the server skipped "
+            f"{result.frames_skipped} of {result.frames_received} frames): try --speed 0.5 or more --frames"
+        )
     return pose_aligned_errors(gt, est)[2]
 
 
@@ -93,23 +111,40 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_server_args(p)
     add_sequence_args(p, frames=90)
-    p.add_argument("--map-passes", type=int, default=2, help="times the mapping capture walks the path")
-    p.add_argument("--reloc-every", type=int, default=10, help="frames between relocalization queries")
-    p.add_argument("--rot-drift-deg", type=float, default=0.05, help="tracking rotation bias per frame (degrees)")
-    p.add_argument("--trans-drift-mm", type=float, default=1.5, help="tracking translation bias per frame (mm)")
+    add_stream_args(p)
+    p.add_argument("--map-passes", type=int, default=2, metavar="N", help="times the mapping capture walks the path (default: 2)")
+    p.add_argument("--reloc-every", type=int, default=10, metavar="N", help="frames between relocalization queries (default: 10)")
+    p.add_argument(
+        "--rot-drift-deg",
+        type=float,
+        default=0.05,
+        metavar="DEG",
+        help="tracking rotation bias per frame, degrees (default: 0.05)",
+    )
+    p.add_argument(
+        "--trans-drift-mm", type=float, default=1.5, metavar="MM", help="tracking translation bias per frame, mm (default: 1.5)"
+    )
     args = p.parse_args()
 
+    note(f"rendering {args.frames} frames of the synthetic room")
     seq, frames, camera = synthetic(args.frames, args.width, args.seed)
     gt = seq.ground_truth
     with server_or_local(args.server, args.api_key) as server, Client(server.url, server.api_key) as client:
         extractor = client.feature_extractor()
+        walk = mapping_walk(frames, args.map_passes)
+        note(
+            f"1. mapping: streaming {len(walk)} frames to a SLAM session at {args.speed:g}x real time ({len(walk) / 30 / args.speed:.0f} s), then finishing"
+        )
         with client.session(extractor) as session:
-            stream_realtime(session, mapping_walk(frames, args.map_passes), camera)
-            map_id = session.finish()
+            stream_realtime(session, walk, camera, speed=args.speed)
+            map_id = session.finish(timeout=FINISH_TIMEOUT_S)
         print(f"mapped the room in a session: map {map_id}, {session.result.keyframes} keyframes")
         gt_from_map = map_to_ground_truth(session.result, gt)
 
-        local = noisy_tracking(gt.world_from_cam_F44, np.random.default_rng(args.seed), args.rot_drift_deg, args.trans_drift_mm / 1000)
+        note(f"2. the app walks {len(frames)} frames twice: without and with relocalization every {args.reloc_every}")
+        local = noisy_tracking(
+            gt.world_from_cam_F44, np.random.default_rng(args.seed), args.rot_drift_deg, args.trans_drift_mm / 1000
+        )
         no_reloc, _ = run_app(client, map_id, extractor, frames, camera, local, reloc_every=0)
         with_reloc, log = run_app(client, map_id, extractor, frames, camera, local, reloc_every=args.reloc_every)
 
@@ -120,9 +155,13 @@ def main() -> None:
     print("frame  anchor error without reloc   with reloc every", args.reloc_every)
     for i in range(0, len(frames), max(1, len(frames) // 10)):
         print(f"{i:5d}  {e0[i] * 100:8.1f} cm {e1[i] * 100:22.1f} cm")
-    print(f"anchor drift without relocalization: mean {e0.mean() * 100:.1f} cm, max {e0.max() * 100:.1f} cm, final {e0[-1] * 100:.1f} cm")
-    print(f"anchor drift with relocalization:    mean {e1.mean() * 100:.1f} cm, max {e1.max() * 100:.1f} cm, final {e1[-1] * 100:.1f} cm")
+    print(
+        f"anchor drift without relocalization: mean {e0.mean() * 100:.1f} cm, max {e0.max() * 100:.1f} cm, final {e0[-1] * 100:.1f} cm"
+    )
+    print(
+        f"anchor drift with relocalization:    mean {e1.mean() * 100:.1f} cm, max {e1.max() * 100:.1f} cm, final {e1[-1] * 100:.1f} cm"
+    )
 
 
 if __name__ == "__main__":
-    main()
+    run_example(main)

@@ -13,7 +13,16 @@ if str(EXAMPLES) not in sys.path:
 
 from _common import LocalServer, create_key, local_server, trust  # noqa: E402  (examples/_common.py)
 
-__all__ = ["LocalServer", "create_key", "local_server", "trust", "tiny_map", "camera_of", "EXAMPLES"]
+__all__ = ["LocalServer", "create_key", "local_server", "trust", "tiny_map", "camera_of", "free_port_url", "EXAMPLES"]
+
+
+def free_port_url() -> str:
+    """A URL on 127.0.0.1 where nothing listens (a port free a moment ago)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"http://127.0.0.1:{s.getsockname()[1]}"
 
 
 def tiny_map(signing_key=None, descriptor_dim: int = 64, seed: int = 0) -> bytes:
@@ -22,7 +31,7 @@ def tiny_map(signing_key=None, descriptor_dim: int = 64, seed: int = 0) -> bytes
 
     from aceslam.artifact import build_artifact, serialize
     from aceslam.config import HeadConfig
-    from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
+    from aceslam.features.extractors import XFeatDense, sha256_file, xfeat_weights_path
     from aceslam.reloc.heads import build_head
 
     torch.manual_seed(seed)

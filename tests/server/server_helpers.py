@@ -15,16 +15,20 @@ import numpy as np
 import torch
 from fastapi.testclient import TestClient
 
-from aceslam.artifact.core import build_artifact, serialize
+from aceslam.artifact import build_artifact, generate_keypair, load_private_key, serialize
 from aceslam.config import HeadConfig
-from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
-from aceslam.reloc.heads import build_head
-from aceslam.artifact.keys import generate_keypair, load_private_key
+from aceslam.features.extractors import XFeatDense, sha256_file, xfeat_weights_path
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.synthetic import SyntheticSequence
+from aceslam.reloc.heads import build_head
 from aceslam_server.app import create_app
 from aceslam_server.auth import create_key
 from aceslam_server.settings import Settings
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+if str(EXAMPLES) not in sys.path:
+    sys.path.insert(0, str(EXAMPLES))
+from _common import die_with_parent, stop_process_group  # noqa: E402  (examples/_common.py: one launcher)
 
 ALL_SCOPES = frozenset({"maps:write", "maps:read", "localize", "sessions"})
 
@@ -129,7 +133,9 @@ def free_port() -> int:
 
 
 def server_cli(*args: str, env: dict | None = None, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "aceslam_server.cli", *args], capture_output=True, text=True, env=env, check=True, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "aceslam_server.cli", *args], capture_output=True, text=True, env=env, check=True, **kw
+    )
 
 
 @dataclass
@@ -139,25 +145,36 @@ class ServerProcess:
     log_path: Path
 
     def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process_group(self.proc)
 
 
-def start_server(data_dir: Path, log_path: Path, extra_env: dict | None = None, timeout_s: float = 60.0) -> ServerProcess:
-    """``aceslam-server serve`` on a free port; returns once ``/v1/health`` answers."""
+def start_server(data_dir: Path, log_path: Path, extra_env: dict | None = None, timeout_s: float = 900.0) -> ServerProcess:
+    """``aceslam-server serve`` on a free port; returns once ``/v1/health`` answers.
+
+    The server runs in its own process group and dies with the test process, even a killed one
+    (``die_with_parent``). ``timeout_s`` is only a guard against a server that never answers.
+    """
     port = free_port()
     env = {**os.environ, "ACESLAM_DEVICE": "cpu", "ACESLAM_TORCH_THREADS": "1", **(extra_env or {})}
-    log = open(log_path, "ab")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "aceslam_server.cli", "serve", "--port", str(port), "--data-dir", str(data_dir), "--access-log"],
-        stdout=log, stderr=subprocess.STDOUT, env=env,
-    )
-    log.close()
+    with open(log_path, "ab") as log:  # the child keeps its own copy of the descriptor
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "aceslam_server.cli",
+                "serve",
+                "--port",
+                str(port),
+                "--data-dir",
+                str(data_dir),
+                "--access-log",
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+            preexec_fn=die_with_parent(),
+        )
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -169,5 +186,5 @@ def start_server(data_dir: Path, log_path: Path, extra_env: dict | None = None, 
         except httpx.HTTPError:
             pass
         time.sleep(0.2)
-    proc.kill()
+    stop_process_group(proc)
     raise RuntimeError(f"server did not start in {timeout_s} s: {log_path.read_text()[-2000:]}")
