@@ -97,20 +97,35 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="aceslam-server", description="ACE-SLAM relocalization server")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     data = argparse.ArgumentParser(add_help=False)
-    data.add_argument("--data-dir", type=Path, metavar="DIR",
-                      help="where keys, maps and trusted signers live (default: $ACESLAM_DATA_DIR, else ./aceslam-data)")
+    data.add_argument(
+        "--data-dir",
+        type=Path,
+        metavar="DIR",
+        help="where keys, maps and trusted signers live (default: $ACESLAM_DATA_DIR, else ./aceslam-data)",
+    )
 
-    s = sub.add_parser("serve", parents=[data], help="run the HTTP server",
-                       description="Run the HTTP server (other settings: ACESLAM_* environment variables, docs).")
-    s.add_argument("--host", default="127.0.0.1",
-                   help="address to listen on; 0.0.0.0 listens on every interface (default: 127.0.0.1, this machine only)")
+    s = sub.add_parser(
+        "serve",
+        parents=[data],
+        help="run the HTTP server",
+        description="Run the HTTP server (other settings: ACESLAM_* environment variables, docs).",
+    )
+    s.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on; 0.0.0.0 listens on every interface (default: 127.0.0.1, this machine only)",
+    )
     s.add_argument("--port", type=int, default=8000, help="TCP port to listen on (default: 8000)")
     s.add_argument("--access-log", action="store_true", help="log one line per request (paths only, never bodies)")
     s.set_defaults(func=cmd_serve)
 
     keys = sub.add_parser("keys", help="API keys").add_subparsers(dest="keys_command", required=True, metavar="COMMAND")
-    kc = keys.add_parser("create", parents=[data], help="create an API key (printed once)",
-                         description="Create an API key for a tenant; the key is printed once on stdout and stored hashed.")
+    kc = keys.add_parser(
+        "create",
+        parents=[data],
+        help="create an API key (printed once)",
+        description="Create an API key for a tenant; the key is printed once on stdout and stored hashed.",
+    )
     kc.add_argument("--tenant", required=True, help="the tenant the key acts for (maps are per tenant)")
     kc.add_argument("--scopes", required=True, help="comma-separated: maps:write,maps:read,localize,sessions")
     kc.set_defaults(func=cmd_keys_create)
@@ -118,9 +133,15 @@ def build_parser() -> argparse.ArgumentParser:
     kr.add_argument("key", help="the key, or its first 10 characters")
     kr.set_defaults(func=cmd_keys_revoke)
 
-    trust = sub.add_parser("trust", help="trusted map signers").add_subparsers(dest="trust_command", required=True, metavar="COMMAND")
-    ta = trust.add_parser("add", parents=[data], help="trust a signer's public key (.pub)",
-                          description="Trust a signer: the server accepts uploaded maps signed with this key.")
+    trust = sub.add_parser("trust", help="trusted map signers").add_subparsers(
+        dest="trust_command", required=True, metavar="COMMAND"
+    )
+    ta = trust.add_parser(
+        "add",
+        parents=[data],
+        help="trust a signer's public key (.pub)",
+        description="Trust a signer: the server accepts uploaded maps signed with this key.",
+    )
     ta.add_argument("pub", type=Path, help="the signer's Ed25519 public key (.pub, PEM)")
     ta.set_defaults(func=cmd_trust_add)
     return p

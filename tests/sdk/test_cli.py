@@ -12,8 +12,19 @@ from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.tum import write_tum_sequence
 
 SUMMARY_KEYS = {
-    "ate_rmse_m", "online_ate_rmse_m", "rt_factor", "fps_equivalent", "frames_total", "frames_processed",
-    "keyframes", "map_bytes", "wall_s", "sequence_s", "ms", "config", "device",
+    "ate_rmse_m",
+    "online_ate_rmse_m",
+    "rt_factor",
+    "fps_equivalent",
+    "frames_total",
+    "frames_processed",
+    "keyframes",
+    "map_bytes",
+    "wall_s",
+    "sequence_s",
+    "ms",
+    "config",
+    "device",
 }
 
 
@@ -41,7 +52,7 @@ def test_run_writes_every_output(small_tum, tmp_path, capsys):
     for name in ("trajectory.txt", "online_trajectory.txt", "map.acemap", "points.ply", "trajectory.png", "summary.json"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
-    assert SUMMARY_KEYS <= set(summary)
+    assert set(summary) >= SUMMARY_KEYS
     assert summary["frames_total"] == summary["frames_processed"] == 20
     assert summary["map_bytes"] == (out / "map.acemap").stat().st_size
     assert summary["ate_rmse_m"] is not None and np.isfinite(summary["ate_rmse_m"])
@@ -49,13 +60,13 @@ def test_run_writes_every_output(small_tum, tmp_path, capsys):
     moving = summary["moving_content"]
     assert 0.0 <= moving["crowded_frames"] <= 1.0 and 0.0 < moving["mean_static_share"] <= 1.0
     assert "ATE RMSE" in stdout
-    lines = [l for l in (out / "online_trajectory.txt").read_text().splitlines() if not l.startswith("#")]
-    assert len(lines) == 20 and all(len(l.split()) == 8 for l in lines)
+    lines = [line for line in (out / "online_trajectory.txt").read_text().splitlines() if not line.startswith("#")]
+    assert len(lines) == 20 and all(len(line.split()) == 8 for line in lines)
 
 
 def _assert_one_line_error(code, err, needle):
     assert code == 2
-    lines = [l for l in err.strip().splitlines() if l]
+    lines = [line for line in err.strip().splitlines() if line]
     assert len(lines) == 1 and lines[0].startswith("error:"), err
     assert "Traceback" not in err
     assert needle in lines[0], lines[0]
@@ -122,7 +133,9 @@ def test_bad_max_frames(small_tum, tmp_path, capsys):
 def test_console_script_reports_errors_without_traceback(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "aceslam.cli", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, timeout=900,  # a guard against a hang, not a speed check
+        capture_output=True,
+        text=True,
+        timeout=900,  # a guard against a hang, not a speed check
     )
     assert p.returncode == 2 and "Traceback" not in p.stderr and p.stderr.startswith("error:")
 
@@ -141,8 +154,15 @@ def test_help_gives_every_option_a_text_and_its_default(capsys):
         main(["run", "--help"])
     text = " ".join(capsys.readouterr().out.split())  # unwrapped
     assert "--tum DIR --out DIR [" in text  # --out is not shown as optional
-    for needle in ("--head {trimlp,hommlp} map network", "(default: trimlp)", "(default: xfeat)", "(default: auto)",
-                   "random seed of the SLAM run", "(default: 0)", "use only the first N frames (default: all)"):
+    for needle in (
+        "--head {trimlp,hommlp} map network",
+        "(default: trimlp)",
+        "(default: xfeat)",
+        "(default: auto)",
+        "random seed of the SLAM run",
+        "(default: 0)",
+        "use only the first N frames (default: all)",
+    ):
         assert needle in text, needle
     with pytest.raises(SystemExit):
         main(["demo", "--help"])

@@ -8,10 +8,10 @@ import torch
 from aceslam.artifact import build_artifact, load_private_key, save_map
 from aceslam.cli.app import main
 from aceslam.config import HeadConfig
-from aceslam.features.extractors import XFeatDense, xfeat_weights_path, sha256_file
-from aceslam.reloc.heads import build_head
+from aceslam.features.extractors import XFeatDense, sha256_file, xfeat_weights_path
 from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.tum import write_tum_sequence
+from aceslam.reloc.heads import build_head
 
 
 @pytest.fixture()
@@ -30,7 +30,7 @@ def _map_file(path, key_path, extractor_id=XFeatDense.extractor_id):
 
 
 def _one_line(err):
-    lines = [l for l in err.strip().splitlines() if l]
+    lines = [line for line in err.strip().splitlines() if line]
     assert len(lines) == 1 and lines[0].startswith("error:") and "Traceback" not in err, err
     return lines[0]
 
@@ -85,8 +85,21 @@ def test_relocalize_runs_and_reports(keys_dir, tmp_path, capsys):
     seq = write_tum_sequence(SyntheticSequence(preset("tiny")), tmp_path / "seq", max_frames=6)
     m = _map_file(tmp_path / "m.acemap", keys_dir / "signing_key.pem")
     out = tmp_path / "o"
-    code = main(["relocalize", "--map", str(m), "--tum", str(seq), "--out", str(out), "--every", "2",
-                 "--trusted", str(keys_dir / "signing_key.pub")])
+    code = main(
+        [
+            "relocalize",
+            "--map",
+            str(m),
+            "--tum",
+            str(seq),
+            "--out",
+            str(out),
+            "--every",
+            "2",
+            "--trusted",
+            str(keys_dir / "signing_key.pub"),
+        ]
+    )
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["queries"] == 3 and summary["ms_per_query"] > 0
@@ -104,8 +117,26 @@ def test_relocalize_excludes_the_keyframes_of_a_trajectory(keys_dir, tmp_path, c
     write_tum_trajectory(tmp_path / "kf.txt", poses_from_list([stamps[0], stamps[2]], [np.eye(4), np.eye(4)]))
     m = _map_file(tmp_path / "m.acemap", keys_dir / "signing_key.pem")
     out = tmp_path / "o"
-    assert main(["relocalize", "--map", str(m), "--tum", str(seq), "--out", str(out), "--every", "2",
-                 "--exclude", str(tmp_path / "kf.txt"), "--trusted", str(keys_dir / "signing_key.pub")]) == 0
+    assert (
+        main(
+            [
+                "relocalize",
+                "--map",
+                str(m),
+                "--tum",
+                str(seq),
+                "--out",
+                str(out),
+                "--every",
+                "2",
+                "--exclude",
+                str(tmp_path / "kf.txt"),
+                "--trusted",
+                str(keys_dir / "signing_key.pub"),
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["queries"] == 1 and summary["excluded"] == 2
 
@@ -125,8 +156,13 @@ def test_inspect_into_a_closed_pipe_exits_quietly(tmp_path):
     read_end, write_end = os.pipe()
     os.close(read_end)  # the reader is gone before the CLI writes a byte
     try:
-        p = subprocess.run([sys.executable, "-m", "aceslam.cli", "inspect", str(m)], stdout=write_end,
-                           stderr=subprocess.PIPE, text=True, timeout=900)
+        p = subprocess.run(
+            [sys.executable, "-m", "aceslam.cli", "inspect", str(m)],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=900,
+        )
     finally:
         os.close(write_end)
     assert p.returncode == 141 and p.stderr == "", p.stderr

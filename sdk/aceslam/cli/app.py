@@ -14,6 +14,7 @@ import os
 import shutil
 import sys
 from pathlib import Path
+from typing import Any
 
 from aceslam import __version__
 from aceslam.config import FEATURE_KINDS, HEAD_KINDS, MODES, SlamConfig
@@ -44,7 +45,7 @@ class _Progress:
 
     def __init__(self, desc: str, enabled: bool, done_note: str | None = None, unit: str = "frame") -> None:
         self.desc, self.enabled, self.unit = desc, enabled, unit
-        self.bar = None  # created at the first call, so set-up errors stay one-line messages
+        self.bar: Any = None  # a tqdm bar, created at the first call, so set-up errors stay one-line messages
         self.done_note = done_note  # printed once the work is done (the work that follows)
 
     def __call__(self, done: int, total: int) -> None:
@@ -91,41 +92,87 @@ class _Announced(RGBDSequence):
 
 def _slam_args(p: argparse.ArgumentParser, out_help: str, out_default: Path | None) -> None:
     p.add_argument("--out", type=Path, required=out_default is None, default=out_default, metavar="DIR", help=out_help)
-    p.add_argument("--mode", choices=MODES, default=None,
-                   help="realtime: frames arrive at the camera rate and late ones are skipped; offline: every frame "
-                        "(default: the preset's, realtime for cpu-fast and gpu, offline for accurate and crowd)")
-    p.add_argument("--preset", choices=sorted(PRESETS), default=None, help="named config preset (default: cpu-fast on CPU, gpu on CUDA)")
+    p.add_argument(
+        "--mode",
+        choices=MODES,
+        default=None,
+        help="realtime: frames arrive at the camera rate and late ones are skipped; offline: every frame "
+        "(default: the preset's, realtime for cpu-fast and gpu, offline for accurate and crowd)",
+    )
+    p.add_argument(
+        "--preset", choices=sorted(PRESETS), default=None, help="named config preset (default: cpu-fast on CPU, gpu on CUDA)"
+    )
     p.add_argument("--head", choices=HEAD_KINDS, default=None, help="map network: TriMLP (triplanes) or HomMLP (default: trimlp)")
-    p.add_argument("--features", choices=FEATURE_KINDS, default=None,
-                   help="feature extractor: XFeat dense, XFeat sparse keypoints, ACE encoder (needs --ace-weights) (default: xfeat)")
-    p.add_argument("--feature-scale", type=float, default=None, help="resize factor before feature extraction, 1.0 = full "
-                   "resolution (default: the preset's: 0.5 for cpu-fast and crowd, 1.0 for gpu and accurate)")
-    p.add_argument("--ace-weights", type=Path, default=None, metavar="FILE", help="ACE encoder weights for --features ace (user-supplied; not bundled)")
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where torch runs; auto = CUDA when available")
+    p.add_argument(
+        "--features",
+        choices=FEATURE_KINDS,
+        default=None,
+        help="feature extractor: XFeat dense, XFeat sparse keypoints, ACE encoder (needs --ace-weights) (default: xfeat)",
+    )
+    p.add_argument(
+        "--feature-scale",
+        type=float,
+        default=None,
+        help="resize factor before feature extraction, 1.0 = full "
+        "resolution (default: the preset's: 0.5 for cpu-fast and crowd, 1.0 for gpu and accurate)",
+    )
+    p.add_argument(
+        "--ace-weights",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="ACE encoder weights for --features ace (user-supplied; not bundled)",
+    )
+    p.add_argument(
+        "--device", choices=("auto", "cpu", "cuda"), default="auto", help="where torch runs; auto = CUDA when available"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed of the SLAM run (demo: also of the synthetic scene)")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames (default: all)")
-    p.add_argument("--key", type=Path, default=None, metavar="PEM", help="Ed25519 signing key (PEM) for the map (default: your per-user key)")
+    p.add_argument(
+        "--key", type=Path, default=None, metavar="PEM", help="Ed25519 signing key (PEM) for the map (default: your per-user key)"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="aceslam", description="ACE-SLAM: real-time RGB-D SLAM with scene coordinate regression maps",
-                                 formatter_class=HelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="aceslam",
+        description="ACE-SLAM: real-time RGB-D SLAM with scene coordinate regression maps",
+        formatter_class=HelpFormatter,
+    )
     ap.add_argument("--version", action="version", version=f"aceslam {__version__}")
     ap.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    demo = sub.add_parser("demo", help="render the built-in synthetic room and run SLAM on it", formatter_class=HelpFormatter,
-                          description="Render a synthetic room (TUM layout, into OUT/<scene name>), run SLAM on it and "
-                                      "write the outputs of `aceslam run` into OUT.")
+    demo = sub.add_parser(
+        "demo",
+        help="render the built-in synthetic room and run SLAM on it",
+        formatter_class=HelpFormatter,
+        description="Render a synthetic room (TUM layout, into OUT/<scene name>), run SLAM on it and "
+        "write the outputs of `aceslam run` into OUT.",
+    )
     _slam_args(demo, "output folder; the rendered frames go to DIR/<scene name>", DEMO_OUT)
     demo.add_argument("--scene", default="demo", help="synthetic scene preset: demo, dynamic, sweep")
-    demo.add_argument("--keep-frames", action=argparse.BooleanOptionalAction, default=True,
-                      help="keep the rendered frames for `aceslam run --tum` and `aceslam relocalize` "
-                           "(about 0.66 MB a frame at 640x480; default: keep them)")
-    run = sub.add_parser("run", help="run SLAM on a TUM-layout RGB-D folder", formatter_class=HelpFormatter,
-                         description="Run SLAM on a TUM-layout folder and write trajectory.txt, online_trajectory.txt, "
-                                     "map.acemap, points.ply, trajectory.png and summary.json into OUT.")
-    run.add_argument("--tum", type=Path, required=True, metavar="DIR", help="TUM-layout folder (rgb.txt, depth.txt, camera.txt, groundtruth.txt)")
+    demo.add_argument(
+        "--keep-frames",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="keep the rendered frames for `aceslam run --tum` and `aceslam relocalize` "
+        "(about 0.66 MB a frame at 640x480; default: keep them)",
+    )
+    run = sub.add_parser(
+        "run",
+        help="run SLAM on a TUM-layout RGB-D folder",
+        formatter_class=HelpFormatter,
+        description="Run SLAM on a TUM-layout folder and write trajectory.txt, online_trajectory.txt, "
+        "map.acemap, points.ply, trajectory.png and summary.json into OUT.",
+    )
+    run.add_argument(
+        "--tum",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="TUM-layout folder (rgb.txt, depth.txt, camera.txt, groundtruth.txt)",
+    )
     _slam_args(run, "output folder (required)", None)
     from aceslam.cli.maps import add_map_commands
 
@@ -163,7 +210,9 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
     config = _config_from_args(args)
     key, key_note = signing_key_for(args.key)
     steps, show = config.finalize.steps, not args.no_progress
-    final_bar = _Progress("finalizing: map steps over all keyframes", show, "relocalizing the keyframes against the final map", "step")
+    final_bar = _Progress(
+        "finalizing: map steps over all keyframes", show, "relocalizing the keyframes against the final map", "step"
+    )
     kwargs: dict = {"finalize_progress": final_bar} if _takes_finalize_progress(run_slam) else {}
     note = None  # with a finalize bar, the bar tells
     if steps and not kwargs:
@@ -201,7 +250,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     kept = "kept for `aceslam run --tum`; --no-keep-frames deletes them" if args.keep_frames else "deleted after the run"
-    print(f"rendered {n} frames of {scene.name!r} into {seq_dir} ({_folder_bytes(seq_dir) / 1e6:.0f} MB, {kept})", file=sys.stderr)
+    print(
+        f"rendered {n} frames of {scene.name!r} into {seq_dir} ({_folder_bytes(seq_dir) / 1e6:.0f} MB, {kept})", file=sys.stderr
+    )
     try:
         return _run_and_report(TumSequence(seq_dir), args)
     finally:

@@ -14,15 +14,21 @@ from aceslam.errors import InputError
 
 def add_map_commands(sub: argparse._SubParsersAction, formatter: type[argparse.HelpFormatter] = argparse.HelpFormatter) -> None:
     def command(name: str, help: str, description: str | None = None) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=help, description=description or help[0].upper() + help[1:] + ".", formatter_class=formatter)
+        return sub.add_parser(
+            name, help=help, description=description or help[0].upper() + help[1:] + ".", formatter_class=formatter
+        )
 
     trusted_help = "trusted .pub files or folders of them (default: your own public key)"
     unsigned_help = "accept unsigned or unknown-signer maps"
 
     keys = command("keys", "signing keys")
     ksub = keys.add_subparsers(dest="keys_command", required=True, metavar="COMMAND")
-    gen = ksub.add_parser("generate", help="write DIR/signing_key.pem (0600) and DIR/signing_key.pub", formatter_class=formatter,
-                          description="Write a new Ed25519 key pair: DIR/signing_key.pem (private, mode 0600) and DIR/signing_key.pub.")
+    gen = ksub.add_parser(
+        "generate",
+        help="write DIR/signing_key.pem (0600) and DIR/signing_key.pub",
+        formatter_class=formatter,
+        description="Write a new Ed25519 key pair: DIR/signing_key.pem (private, mode 0600) and DIR/signing_key.pub.",
+    )
     gen.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder for the key pair (created when missing)")
     gen.add_argument("--overwrite", action="store_true", help="replace existing key files")
 
@@ -30,9 +36,12 @@ def add_map_commands(sub: argparse._SubParsersAction, formatter: type[argparse.H
     sign.add_argument("map", type=Path, help="the .acemap file")
     sign.add_argument("--key", type=Path, required=True, metavar="PEM", help="Ed25519 private key (PEM)")
 
-    ver = command("verify", "verify a map against trusted public keys (exit 3 when invalid)",
-                  "Verify a map's signature and contents against trusted public keys: exit 0 when valid, 3 when "
-                  "tampered, unsigned or signed by another key, 2 when the file cannot be read.")
+    ver = command(
+        "verify",
+        "verify a map against trusted public keys (exit 3 when invalid)",
+        "Verify a map's signature and contents against trusted public keys: exit 0 when valid, 3 when "
+        "tampered, unsigned or signed by another key, 2 when the file cannot be read.",
+    )
     ver.add_argument("map", type=Path, help="the .acemap file")
     ver.add_argument("--trusted", type=Path, nargs="+", required=True, help=".pub files or folders of them")
 
@@ -40,19 +49,29 @@ def add_map_commands(sub: argparse._SubParsersAction, formatter: type[argparse.H
     ins.add_argument("map", type=Path, help="the .acemap file")
     ins.add_argument("--trusted", type=Path, nargs="*", default=None, help="also check the signature against these .pub files")
 
-    rel = command("relocalize", "relocalize every K-th frame of a TUM folder against a map",
-                  "Relocalize every K-th frame of a TUM-layout folder against a map; writes OUT/poses.txt and "
-                  "OUT/summary.json (with recall and median errors when the folder has ground truth).")
+    rel = command(
+        "relocalize",
+        "relocalize every K-th frame of a TUM folder against a map",
+        "Relocalize every K-th frame of a TUM-layout folder against a map; writes OUT/poses.txt and "
+        "OUT/summary.json (with recall and median errors when the folder has ground truth).",
+    )
     rel.add_argument("--map", type=Path, required=True, help="the .acemap file")
     rel.add_argument("--tum", type=Path, required=True, metavar="DIR", help="TUM-layout folder of the query frames")
     rel.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
     rel.add_argument("--every", type=int, default=1, metavar="K", help="query every K-th frame")
     rel.add_argument("--trusted", type=Path, nargs="*", default=None, help=trusted_help)
     rel.add_argument("--allow-unsigned", action="store_true", help=unsigned_help)
-    rel.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto", help="where torch runs; auto = CUDA when available")
+    rel.add_argument(
+        "--device", choices=("auto", "cpu", "cuda"), default="auto", help="where torch runs; auto = CUDA when available"
+    )
     rel.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames (default: all)")
-    rel.add_argument("--exclude", type=Path, default=None, metavar="TRAJECTORY",
-                     help="TUM trajectory whose timestamps are skipped (e.g. the run's trajectory.txt: its keyframes)")
+    rel.add_argument(
+        "--exclude",
+        type=Path,
+        default=None,
+        metavar="TRAJECTORY",
+        help="TUM trajectory whose timestamps are skipped (e.g. the run's trajectory.txt: its keyframes)",
+    )
 
     onx = command("export-onnx", "write the feature extractor (and a map's head) as ONNX")
     onx.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
@@ -61,8 +80,12 @@ def add_map_commands(sub: argparse._SubParsersAction, formatter: type[argparse.H
     onx.add_argument("--allow-unsigned", action="store_true", help=unsigned_help)
     onx.add_argument("--features", choices=("xfeat", "ace"), default="xfeat", help="extractor when no --map is given")
     onx.add_argument("--ace-weights", type=Path, default=None, help="ACE encoder weights for --features ace")
-    onx.add_argument("--feature-scale", type=float, default=None,
-                     help="resize factor recorded for the device (default: the map's, else the SDK default)")
+    onx.add_argument(
+        "--feature-scale",
+        type=float,
+        default=None,
+        help="resize factor recorded for the device (default: the map's, else the SDK default)",
+    )
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
@@ -107,8 +130,8 @@ def _own_public_keys() -> list[Path]:
 
 
 def cmd_relocalize(args: argparse.Namespace) -> int:
-    from aceslam.eval.ate import pose_aligned_errors, recall
     from aceslam.artifact.maps import load_map
+    from aceslam.eval.ate import pose_aligned_errors, recall
     from aceslam.fileio import atomic_write_bytes
     from aceslam.io.trajectory import poses_from_list, write_tum_trajectory
     from aceslam.io.tum import TumSequence
@@ -154,7 +177,11 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
         te, re, _ = pose_aligned_errors(gt, traj)
         te = np.concatenate([te, np.full(fails, np.inf)])
         re = np.concatenate([re, np.full(fails, np.inf)])
-        summary.update(recall_5cm_5deg=recall(te, re, 0.05, 5.0), median_trans_err_m=float(np.median(te)), median_rot_err_deg=float(np.median(re)))
+        summary.update(
+            recall_5cm_5deg=recall(te, re, 0.05, 5.0),
+            median_trans_err_m=float(np.median(te)),
+            median_rot_err_deg=float(np.median(re)),
+        )
     atomic_write_bytes(args.out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     print(json.dumps(summary, indent=2))
     return 0
@@ -171,8 +198,8 @@ def _excluded_stamps(path: Path | None) -> np.ndarray:
 def cmd_export_onnx(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from aceslam.config import FeatureConfig
     from aceslam.artifact.maps import load_map
+    from aceslam.config import FeatureConfig
     from aceslam.features.onnx_export import export_extractor, export_head
 
     scene_map = None
