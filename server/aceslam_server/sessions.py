@@ -25,13 +25,20 @@ from typing import Iterator
 
 import anyio.to_thread
 import numpy as np
-from aceslam.artifact.core import build_artifact, serialize
+from aceslam.artifact import (
+    PRIVATE_KEY_NAME,
+    build_artifact,
+    generate_keypair,
+    key_id,
+    load_private_key,
+    public_key_pem,
+    serialize,
+)
 from aceslam.errors import AceSlamError
 from aceslam.features.extractors import xfeat_weights_path, sha256_file
-from aceslam.artifact.keys import PRIVATE_KEY_NAME, generate_keypair, key_id, load_private_key, public_key_pem
 from aceslam.slam.live import LiveSlam, LiveSummary, frame_features, warm_up
 from aceslam.presets import preset_config
-from aceslam.slam.system import FrameResult
+from aceslam.slam.frames import FrameResult
 from aceslam_client.protocol import WireError
 from aceslam_client.protocol.framing import FRAME_HEADER_BYTES, decode_frame
 from aceslam_client.protocol.messages import (
