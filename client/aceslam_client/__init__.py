@@ -46,20 +46,45 @@ import importlib
 __version__ = "0.1.0"
 
 _EXPORTS: dict[str, str] = {
-    "Client": "client", "AsyncClient": "client",
+    "Client": "client",
+    "AsyncClient": "client",
     "Session": "session",
-    "FeatureExtractor": "features", "Features": "features",
+    "FeatureExtractor": "features",
+    "Features": "features",
     "CameraModel": "protocol.wire",
-    "LocalizeResponse": "protocol.models", "MapInfo": "protocol.models", "MapList": "protocol.models",
+    "LocalizeResponse": "protocol.models",
+    "MapInfo": "protocol.models",
+    "MapList": "protocol.models",
     "ExtractorInfo": "protocol.models",
-    "FinishedMessage": "protocol.messages", "PoseMessage": "protocol.messages", "ReadyMessage": "protocol.messages",
+    "FinishedMessage": "protocol.messages",
+    "PoseMessage": "protocol.messages",
+    "ReadyMessage": "protocol.messages",
     "SessionIntrinsics": "protocol.messages",
-    **{name: "errors" for name in (
-        "AceSlamClientError", "ApiError", "ArtifactRejectedError", "BadRequestError", "ConflictError",
-        "DescriptorMismatchError", "ExtractorNotFoundError", "FeatureError", "ForbiddenError", "IntegrityError",
-        "MapNotFoundError", "NotFoundError", "PayloadTooLargeError", "ServerError", "SessionBusyError", "SessionError",
-        "TransportError", "UnauthorizedError", "UnprocessableError", "WireError",
-    )},
+    **{
+        name: "errors"
+        for name in (
+            "AceSlamClientError",
+            "ApiError",
+            "ArtifactRejectedError",
+            "BadRequestError",
+            "ConflictError",
+            "DescriptorMismatchError",
+            "ExtractorNotFoundError",
+            "FeatureError",
+            "ForbiddenError",
+            "IntegrityError",
+            "MapNotFoundError",
+            "NotFoundError",
+            "PayloadTooLargeError",
+            "ServerError",
+            "SessionBusyError",
+            "SessionError",
+            "TransportError",
+            "UnauthorizedError",
+            "UnprocessableError",
+            "WireError",
+        )
+    },
 }
 _MODULES = ("errors", "geometry", "poses", "protocol", "features", "client", "session")
 

@@ -13,9 +13,10 @@ import logging
 import os
 import re
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import httpx
 from pydantic import BaseModel, ValidationError
@@ -86,8 +87,9 @@ def ready() -> Call:
 
 
 def upload_map(data: bytes) -> Call:
-    return Call("POST", "/v1/maps", _model(MapInfo), content=data, headers={"Content-Type": OCTET},
-                expect=(201,), idempotent=False)
+    return Call(
+        "POST", "/v1/maps", _model(MapInfo), content=data, headers={"Content-Type": OCTET}, expect=(201,), idempotent=False
+    )
 
 
 def list_maps(limit: int = 100, offset: int = 0) -> Call:
@@ -104,8 +106,13 @@ def delete_map(map_id: str) -> Call:
 
 def localize(map_id: str, body: bytes) -> Call:
     # read-only on the server: retrying it is safe
-    return Call("POST", f"/v1/maps/{_segment(map_id, 'map_id')}/localize", _model(LocalizeResponse), content=body,
-                headers={"Content-Type": CONTENT_TYPE})
+    return Call(
+        "POST",
+        f"/v1/maps/{_segment(map_id, 'map_id')}/localize",
+        _model(LocalizeResponse),
+        content=body,
+        headers={"Content-Type": CONTENT_TYPE},
+    )
 
 
 def list_extractors() -> Call:

@@ -82,7 +82,7 @@ class Client:
         self.base_url, self.api_key, kwargs = _http_options(base_url, api_key, timeout)
         self._http = httpx.Client(transport=transport, **kwargs)
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -134,7 +134,9 @@ class Client:
 
     # --- localize -----------------------------------------------------------------------------
 
-    def localize(self, map_id: str, features: Features | bytes, *, max_features: int = MAX_FEATURES, seed: int = 0) -> LocalizeResponse:
+    def localize(
+        self, map_id: str, features: Features | bytes, *, max_features: int = MAX_FEATURES, seed: int = 0
+    ) -> LocalizeResponse:
         """Pose of a frame from its features (RGB-D query) or from ready-made request bytes."""
         return self._run(calls.localize(map_id, _query_body(features, max_features, seed)))
 
@@ -142,13 +144,21 @@ class Client:
         """Pose from precomputed descriptors ``(N, D)`` and camera-frame points ``(N, 3)`` (metres)."""
         return self._run(calls.localize(map_id, encode_rgbd_query(descriptors_ND, points_cam_N3)))
 
-    def localize_rgb(self, map_id: str, features: Features, camera: CameraModel, *, max_features: int = MAX_FEATURES) -> LocalizeResponse:
+    def localize_rgb(
+        self, map_id: str, features: Features, camera: CameraModel, *, max_features: int = MAX_FEATURES
+    ) -> LocalizeResponse:
         """Pose from descriptors + pixels only (PnP on the server; no depth sent)."""
         return self._run(calls.localize(map_id, features.to_rgb_query(camera, max_features)))
 
     def localize_frame(
-        self, map_id: str, extractor: FeatureExtractor, rgb_HW3: np.ndarray, depth_HW: np.ndarray, camera: CameraModel,
-        *, max_features: int = MAX_FEATURES,
+        self,
+        map_id: str,
+        extractor: FeatureExtractor,
+        rgb_HW3: np.ndarray,
+        depth_HW: np.ndarray,
+        camera: CameraModel,
+        *,
+        max_features: int = MAX_FEATURES,
     ) -> LocalizeResponse:
         """Extract features of an RGB-D frame on this device, then localize them."""
         return self.localize(map_id, extractor.extract(rgb_HW3, depth_HW, camera), max_features=max_features)
@@ -172,7 +182,12 @@ class Client:
         return calls.store_model(folder, info, self._run(calls.extractor_model(extractor_id)))
 
     def feature_extractor(
-        self, map_id: str | None = None, *, extractor_id: str | None = None, cache_dir: str | Path | None = None, num_threads: int = 1,
+        self,
+        map_id: str | None = None,
+        *,
+        extractor_id: str | None = None,
+        cache_dir: str | Path | None = None,
+        num_threads: int = 1,
     ) -> FeatureExtractor:
         """A :class:`FeatureExtractor` for a map (its extractor and feature scale) or an extractor id."""
         info = self.get_map(map_id) if map_id else None
@@ -204,7 +219,7 @@ class AsyncClient:
         self.base_url, self.api_key, kwargs = _http_options(base_url, api_key, timeout)
         self._http = httpx.AsyncClient(transport=transport, **kwargs)
 
-    async def __aenter__(self) -> "AsyncClient":
+    async def __aenter__(self) -> AsyncClient:
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -248,18 +263,28 @@ class AsyncClient:
     async def delete_map(self, map_id: str) -> None:
         await self._run(calls.delete_map(map_id))
 
-    async def localize(self, map_id: str, features: Features | bytes, *, max_features: int = MAX_FEATURES, seed: int = 0) -> LocalizeResponse:
+    async def localize(
+        self, map_id: str, features: Features | bytes, *, max_features: int = MAX_FEATURES, seed: int = 0
+    ) -> LocalizeResponse:
         return await self._run(calls.localize(map_id, _query_body(features, max_features, seed)))
 
     async def localize_points(self, map_id: str, descriptors_ND: np.ndarray, points_cam_N3: np.ndarray) -> LocalizeResponse:
         return await self._run(calls.localize(map_id, encode_rgbd_query(descriptors_ND, points_cam_N3)))
 
-    async def localize_rgb(self, map_id: str, features: Features, camera: CameraModel, *, max_features: int = MAX_FEATURES) -> LocalizeResponse:
+    async def localize_rgb(
+        self, map_id: str, features: Features, camera: CameraModel, *, max_features: int = MAX_FEATURES
+    ) -> LocalizeResponse:
         return await self._run(calls.localize(map_id, features.to_rgb_query(camera, max_features)))
 
     async def localize_frame(
-        self, map_id: str, extractor: FeatureExtractor, rgb_HW3: np.ndarray, depth_HW: np.ndarray, camera: CameraModel,
-        *, max_features: int = MAX_FEATURES,
+        self,
+        map_id: str,
+        extractor: FeatureExtractor,
+        rgb_HW3: np.ndarray,
+        depth_HW: np.ndarray,
+        camera: CameraModel,
+        *,
+        max_features: int = MAX_FEATURES,
     ) -> LocalizeResponse:
         # the network runs in a worker thread so the event loop keeps serving
         feats = await asyncio.to_thread(extractor.extract, rgb_HW3, depth_HW, camera)
@@ -281,7 +306,12 @@ class AsyncClient:
         return await asyncio.to_thread(calls.store_model, folder, info, response)
 
     async def feature_extractor(
-        self, map_id: str | None = None, *, extractor_id: str | None = None, cache_dir: str | Path | None = None, num_threads: int = 1,
+        self,
+        map_id: str | None = None,
+        *,
+        extractor_id: str | None = None,
+        cache_dir: str | Path | None = None,
+        num_threads: int = 1,
     ) -> FeatureExtractor:
         info = await self.get_map(map_id) if map_id else None
         ex_id = extractor_id or (info.extractor.id if info else DEFAULT_EXTRACTOR)

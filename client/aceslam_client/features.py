@@ -49,13 +49,19 @@ class Features:
     def __len__(self) -> int:
         return int(self.descriptors_ND.shape[0])
 
-    def subset(self, max_features: int, seed: int = 0) -> "Features":
+    def subset(self, max_features: int, seed: int = 0) -> Features:
         """At most ``max_features`` of them (a seeded random subset, order kept)."""
         if len(self) <= max_features:
             return self
         keep = np.sort(np.random.default_rng(seed).permutation(len(self))[:max_features])
-        return Features(self.index, self.timestamp, self.descriptors_ND[keep], self.points_cam_N3[keep],
-                        self.pixels_N2[keep], self.colors_N3[keep])
+        return Features(
+            self.index,
+            self.timestamp,
+            self.descriptors_ND[keep],
+            self.points_cam_N3[keep],
+            self.pixels_N2[keep],
+            self.colors_N3[keep],
+        )
 
     def to_rgbd_query(self, max_features: int = MAX_FEATURES, seed: int = 0) -> bytes:
         """A localize request (descriptors + local points), subsampled to ``max_features``."""
@@ -65,8 +71,9 @@ class Features:
     def to_rgb_query(self, camera: CameraModel, max_features: int = MAX_FEATURES, seed: int = 0) -> bytes:
         """An RGB-only localize request (descriptors + pixels + intrinsics; solved by PnP)."""
         f = self.subset(max_features, seed)
-        return encode_rgb_query(f.descriptors_ND, f.pixels_N2, camera.fx, camera.fy, camera.cx, camera.cy,
-                                camera.dist, max_features=max_features)
+        return encode_rgb_query(
+            f.descriptors_ND, f.pixels_N2, camera.fx, camera.fy, camera.cx, camera.cy, camera.dist, max_features=max_features
+        )
 
 
 def _session(model_path: Path, num_threads: int, providers: list[str] | None) -> ort.InferenceSession:

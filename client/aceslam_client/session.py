@@ -17,10 +17,12 @@ CPU. A background thread receives the server's messages.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import threading
-from typing import Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from websockets.exceptions import ConnectionClosed, InvalidStatus, WebSocketException
@@ -54,10 +56,21 @@ _END = object()
 
 def _ws_url(base_url: str) -> str:
     if base_url.startswith("https://"):
-        return "wss://" + base_url[len("https://"):] + "/v1/sessions"
+        return "wss://" + base_url[len("https://") :] + "/v1/sessions"
     if base_url.startswith("http://"):
-        return "ws://" + base_url[len("http://"):] + "/v1/sessions"
+        return "ws://" + base_url[len("http://") :] + "/v1/sessions"
     return base_url.rstrip("/") + "/v1/sessions"
+
+
+def _announced_features(extractor: FeatureExtractor) -> dict[str, Any]:
+    """The ``start`` fields that say which features will come (the server refuses a mismatch
+    with its own extractor)."""
+    return {
+        "extractor_id": extractor.extractor_id,
+        "weights_sha256": extractor.weights_sha256,
+        "descriptor_dim": extractor.descriptor_dim,
+        "feature_scale": extractor.scale,
+    }
 
 
 class Session:
@@ -83,13 +96,7 @@ class Session:
         self.url = _ws_url(base_url)
         self._api_key = api_key
         self.extractor = extractor
-        self._start = StartMessage(
-            # which features will come (the server checks them against its extractor) ...
-            extractor_id=extractor.extractor_id, weights_sha256=extractor.weights_sha256,
-            descriptor_dim=extractor.descriptor_dim, feature_scale=extractor.scale,
-            # ... and how the server runs SLAM on them
-            preset=preset, seed=seed, intrinsics=intrinsics,
-        )
+        self._start = StartMessage(**_announced_features(extractor), preset=preset, seed=seed, intrinsics=intrinsics)
         self.max_features = max_features
         self.drop_over_rate = drop_over_rate
         self.ready: ReadyMessage | None = None
@@ -107,7 +114,7 @@ class Session:
 
     # --- lifecycle ----------------------------------------------------------------------------
 
-    def __enter__(self) -> "Session":
+    def __enter__(self) -> Session:
         self.open()
         return self
 
@@ -120,17 +127,15 @@ class Session:
         try:
             ws = connect(self.url, additional_headers=headers, open_timeout=OPEN_TIMEOUT_S, max_size=MAX_MESSAGE_BYTES)
             # entered like a context manager (closed by close()): websockets >= 17.1 warns otherwise
-            self._ws = ws.__enter__()
+            self._ws = opened = ws.__enter__()
         except InvalidStatus as e:
             raise error_for(e.response.status_code, f"http_{e.response.status_code}", "WebSocket handshake refused") from None
         except (OSError, WebSocketException, TimeoutError) as e:
             raise TransportError(f"cannot open a session at {self.url}: {type(e).__name__}: {e}") from e
-        self._reader = threading.Thread(target=self._read_loop, name="aceslam-session-reader", daemon=True)
+        self._reader = threading.Thread(target=self._read_loop, args=(opened,), name="aceslam-session-reader", daemon=True)
         self._reader.start()
-        try:
-            self._ws.send(self._start.model_dump_json())
-        except ConnectionClosed:
-            pass  # the server refused at once (bad key...): its error message is read below
+        with contextlib.suppress(ConnectionClosed):  # refused at once (bad key...): its error message is read below
+            opened.send(self._start.model_dump_json())
         if not self._ready_event.wait(OPEN_TIMEOUT_S) or self.ready is None:
             self.close()
             raise self._error or SessionError("the server did not answer the session start")
@@ -145,13 +150,15 @@ class Session:
 
     # --- sending ------------------------------------------------------------------------------
 
-    def _check(self) -> None:
+    def _check(self) -> ClientConnection:
+        """The open connection; raises the session's error, or when it is not open / has ended."""
         if self._error is not None:
             raise self._error
         if self._ws is None or self.ready is None:
             raise SessionError("the session is not open")
         if self._done_event.is_set():
             raise SessionError("the session has ended")
+        return self._ws
 
     def _over_rate(self, timestamp: float) -> bool:
         max_fps = self.ready.max_fps if self.ready else 0.0
@@ -168,14 +175,14 @@ class Session:
 
     def send_features(self, features: Features) -> bool:
         """Send precomputed features of one frame (descriptors + camera-frame points)."""
-        self._check()
+        ws = self._check()
         if self._over_rate(features.timestamp):
             self.frames_dropped += 1
             return False
         f = features.subset(self.max_features, seed=features.index)
         data = encode_frame(f.index, f.timestamp, f.descriptors_ND, f.points_cam_N3, max_features=self.max_features)
         try:
-            self._ws.send(data)
+            ws.send(data)
         except ConnectionClosed:
             self._done_event.wait(1.0)  # let the reader record the server's error message
             raise self._error or SessionError("the server closed the session") from None
@@ -187,7 +194,7 @@ class Session:
 
     def poll(self) -> list[PoseMessage]:
         """Poses received since the last call (non-blocking)."""
-        out = []
+        out: list[PoseMessage] = []
         while True:
             try:
                 item = self._queue.get_nowait()
@@ -210,8 +217,7 @@ class Session:
     def finish(self, timeout: float = FINISH_TIMEOUT_S) -> str:
         """Ask the server to build, sign and register the map; returns its map id
         (details in :attr:`result`). Raises the typed error the server sent."""
-        self._check()
-        self._ws.send(FinishMessage().model_dump_json())
+        self._check().send(FinishMessage().model_dump_json())
         if not self._done_event.wait(timeout):
             raise SessionError(f"no answer to finish within {timeout} s")
         if self._error is not None:
@@ -221,18 +227,18 @@ class Session:
         self.close()
         return self.result.map_id
 
-    def _read_loop(self) -> None:
+    def _read_loop(self, ws: ClientConnection) -> None:
         try:
-            for raw in self._ws:
+            for raw in ws:
                 self._handle(server_message.validate_json(raw))
         except ConnectionClosed:
             pass
         except (ValueError, WebSocketException) as e:  # a malformed message: end the session
             self._error = self._error or SessionError(f"unreadable server message: {type(e).__name__}")
         finally:
-            code = self._ws.close_code
+            code = ws.close_code
             if self.result is None and self._error is None:
-                self._error = SessionError(f"the session closed (code {code}: {self._ws.close_reason or 'no reason'})")
+                self._error = SessionError(f"the session closed (code {code}: {ws.close_reason or 'no reason'})")
             self._queue.put(_END)
             self._ready_event.set()
             self._done_event.set()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+
 from aceslam_client.geometry import (
     cell_centres,
     invert_pose,
@@ -23,9 +24,20 @@ from aceslam_client.geometry import (
 )
 
 __all__ = [
-    "cell_centres", "extrapolate_pose", "invert_pose", "kabsch_batched", "make_pose", "matrix_to_quat_xyzw",
-    "quat_xyzw_to_matrix", "ray_weighted_refine", "rotation_angle_deg", "rotation_exp", "rotation_log",
-    "transform_points", "umeyama", "unproject",
+    "cell_centres",
+    "extrapolate_pose",
+    "invert_pose",
+    "kabsch_batched",
+    "make_pose",
+    "matrix_to_quat_xyzw",
+    "quat_xyzw_to_matrix",
+    "ray_weighted_refine",
+    "rotation_angle_deg",
+    "rotation_exp",
+    "rotation_log",
+    "transform_points",
+    "umeyama",
+    "unproject",
 ]
 
 

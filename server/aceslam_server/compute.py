@@ -146,7 +146,7 @@ class Localizer:
         """Seeded subset of at most ``max_points`` features (same draw as ``SceneMap``), as tensors."""
         generator = torch.Generator().manual_seed(self.settings.ransac_seed)
         desc = torch.from_numpy(query.descriptors_ND.astype(np.float32))
-        geom = query.points_cam_N3 if query.kind == KIND_RGBD else query.keypoints_N2
+        geom = query.geometry
         n = query.num_features
         if n > self.ransac.max_points:
             keep = torch.randperm(n, generator=generator)[: self.ransac.max_points]

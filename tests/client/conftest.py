@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
 from client_helpers import camera_of, create_key, local_server, tiny_map, trust
 
 
@@ -95,7 +96,9 @@ def client_only_venv(tmp_path_factory) -> Path:
     python = venv / "bin" / "python"
     r = subprocess.run(
         [str(python), "-m", "pip", "install", "-q", str(source)],
-        capture_output=True, text=True, cwd=root,
+        capture_output=True,
+        text=True,
+        cwd=root,
     )
     if r.returncode != 0:
         pytest.fail(f"pip install {source} failed ({r.returncode}):\n{(r.stdout + r.stderr)[-3000:]}")

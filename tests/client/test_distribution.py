@@ -55,9 +55,13 @@ def test_client_only_venv_talks_to_a_server_without_torch(client_only_venv, live
 
 
 def test_client_distribution_ships_its_type_marker_and_protocol(client_only_venv):
-    code = "import aceslam_client, json, pathlib; p = pathlib.Path(aceslam_client.__file__).parent; " \
-           "print(json.dumps([(p / 'py.typed').is_file(), sorted(f.name for f in (p / 'protocol').glob('*.py'))]))"
-    r = subprocess.run([str(client_only_venv), "-c", code], capture_output=True, text=True, cwd=client_only_venv.parents[2], check=True)
+    code = (
+        "import aceslam_client, json, pathlib; p = pathlib.Path(aceslam_client.__file__).parent; "
+        "print(json.dumps([(p / 'py.typed').is_file(), sorted(f.name for f in (p / 'protocol').glob('*.py'))]))"
+    )
+    r = subprocess.run(
+        [str(client_only_venv), "-c", code], capture_output=True, text=True, cwd=client_only_venv.parents[2], check=True
+    )
     typed, protocol_files = json.loads(r.stdout)
     assert typed is True
     assert {"wire.py", "framing.py", "models.py", "messages.py"} <= set(protocol_files)

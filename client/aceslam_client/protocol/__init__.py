@@ -15,14 +15,34 @@ from __future__ import annotations
 
 from ..errors import WireError
 from .framing import StreamedFrame, decode_frame, encode_frame
-from .messages import ErrorMessage, FinishedMessage, FinishMessage, KeyframePose, PoseMessage, ReadyMessage
-from .messages import SessionIntrinsics, StartMessage
+from .messages import ErrorMessage, FinishedMessage, FinishMessage, PoseMessage, ReadyMessage, SessionIntrinsics, StartMessage
 from .models import ExtractorInfo, ExtractorList, Health, LocalizeResponse, MapInfo, MapList, Problem, Ready, Timings
 from .wire import CameraModel, Query, decode_query, encode_rgb_query, encode_rgbd_query
 
 __all__ = [
-    "CameraModel", "ErrorMessage", "ExtractorInfo", "ExtractorList", "FinishMessage", "FinishedMessage", "Health",
-    "KeyframePose", "LocalizeResponse", "MapInfo", "MapList", "PoseMessage", "Problem", "Query", "Ready",
-    "ReadyMessage", "SessionIntrinsics", "StartMessage", "StreamedFrame", "Timings", "WireError",
-    "decode_frame", "decode_query", "encode_frame", "encode_rgb_query", "encode_rgbd_query",
+    "CameraModel",
+    "ErrorMessage",
+    "ExtractorInfo",
+    "ExtractorList",
+    "FinishMessage",
+    "FinishedMessage",
+    "Health",
+    "LocalizeResponse",
+    "MapInfo",
+    "MapList",
+    "PoseMessage",
+    "Problem",
+    "Query",
+    "Ready",
+    "ReadyMessage",
+    "SessionIntrinsics",
+    "StartMessage",
+    "StreamedFrame",
+    "Timings",
+    "WireError",
+    "decode_frame",
+    "decode_query",
+    "encode_frame",
+    "encode_rgb_query",
+    "encode_rgbd_query",
 ]

@@ -65,6 +65,6 @@ def decode_frame(data: bytes | bytearray | memoryview, *, max_features: int = MA
     if not math.isfinite(timestamp):
         raise WireError("non_finite", "timestamp must be finite")
     query = decode_query(buf[FRAME_HEADER_BYTES:], max_features=max_features)
-    if query.kind != KIND_RGBD:
+    if query.kind != KIND_RGBD or query.points_cam_N3 is None:
         raise WireError("bad_kind", "session frames carry RGB-D features (kind 1)")
     return StreamedFrame(int(index), float(timestamp), query.descriptors_ND, query.points_cam_N3)

@@ -6,7 +6,7 @@ numpy only; the binary frame messages are in :mod:`.framing`.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, TypeAdapter
@@ -51,7 +51,7 @@ class FinishMessage(ProtocolModel):
     type: Literal["finish"] = "finish"
 
 
-ClientMessage = Annotated[Union[StartMessage, FinishMessage], Field(discriminator="type")]
+ClientMessage = Annotated[StartMessage | FinishMessage, Field(discriminator="type")]
 client_message = TypeAdapter(ClientMessage)
 
 
@@ -123,5 +123,5 @@ class ErrorMessage(ProtocolModel):
     detail: str = ""
 
 
-ServerMessage = Annotated[Union[ReadyMessage, PoseMessage, FinishedMessage, ErrorMessage], Field(discriminator="type")]
+ServerMessage = Annotated[ReadyMessage | PoseMessage | FinishedMessage | ErrorMessage, Field(discriminator="type")]
 server_message = TypeAdapter(ServerMessage)

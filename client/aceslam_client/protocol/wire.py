@@ -90,6 +90,14 @@ class Query:
     def descriptor_dim(self) -> int:
         return int(self.descriptors_ND.shape[1])
 
+    @property
+    def geometry(self) -> np.ndarray:
+        """What is sent with the descriptors: ``points_cam_N3`` (kind 1) or ``keypoints_N2`` (kind 2)."""
+        geometry = self.points_cam_N3 if self.kind == KIND_RGBD else self.keypoints_N2
+        if geometry is None:  # decode_query always sets the one of its kind
+            raise WireError("bad_shape", f"a kind {self.kind} query without its geometry")
+        return geometry
+
 
 # ------------------------------------------------------------------------------------------
 # encoding
