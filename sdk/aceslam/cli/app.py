@@ -43,14 +43,20 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 class _Progress:
     """A tqdm bar on stderr fed with (done, total) callbacks from any thread."""
 
-    def __init__(self, desc: str, enabled: bool, done_note: str | None = None, unit: str = "frame") -> None:
+    def __init__(
+        self, desc: str, enabled: bool, done_note: str | None = None, unit: str = "frame", follows: _Progress | None = None
+    ) -> None:
         self.desc, self.enabled, self.unit = desc, enabled, unit
         self.bar: Any = None  # a tqdm bar, created at the first call, so set-up errors stay one-line messages
         self.done_note = done_note  # printed once the work is done (the work that follows)
+        self.follows = follows  # the bar of the work before, closed when this one starts (no nested bars)
 
     def __call__(self, done: int, total: int) -> None:
         if self.bar is None:
             from tqdm import tqdm
+
+            if self.follows is not None:
+                self.follows.close()
 
             self.bar = tqdm(total=total, desc=self.desc, unit=self.unit, file=sys.stderr, disable=not self.enabled, leave=False)
         self.bar.update(done - self.bar.n)
@@ -61,7 +67,7 @@ class _Progress:
 
     def close(self) -> None:
         if self.bar is not None:
-            self.bar.close()
+            self.bar.close()  # tqdm: closing twice is harmless
 
 
 class _Announced(RGBDSequence):
@@ -210,14 +216,15 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
     config = _config_from_args(args)
     key, key_note = signing_key_for(args.key)
     steps, show = config.finalize.steps, not args.no_progress
-    final_bar = _Progress(
-        "finalizing: map steps over all keyframes", show, "relocalizing the keyframes against the final map", "step"
-    )
-    kwargs: dict = {"finalize_progress": final_bar} if _takes_finalize_progress(run_slam) else {}
+    with_final_bar = _takes_finalize_progress(run_slam)
     note = None  # with a finalize bar, the bar tells
-    if steps and not kwargs:
+    if steps and not with_final_bar:
         note = f"finalizing the map: {steps} map steps over all keyframes, then relocalizing them"
     bar = _Progress(f"{config.mode} SLAM", show, note)
+    final_bar = _Progress(
+        "finalizing: map steps over all keyframes", show, "relocalizing the keyframes against the final map", "step", bar
+    )
+    kwargs: dict = {"finalize_progress": final_bar} if with_final_bar else {}
     try:
         run = run_slam(sequence, config, progress=bar, **kwargs)
     finally:
