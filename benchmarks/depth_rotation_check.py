@@ -23,11 +23,10 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gt_frame_check import relative_motion  # noqa: E402  (PnP-RANSAC of a frame pair)
-
 from aceslam.errors import AceSlamError  # noqa: E402
 from aceslam.geometry import invert_pose, kabsch_batched, ray_weighted_refine, rotation_angle_deg  # noqa: E402
 from aceslam.io.tum import TumSequence  # noqa: E402
+from gt_frame_check import relative_motion  # noqa: E402  (PnP-RANSAC of a frame pair)
 
 WEIGHTS = (0.3, 0.1, 0.03, 0.01)
 
@@ -111,7 +110,7 @@ def main() -> None:
         if m.sum() >= 20:
             print(f"| {lo}–{lo + band - 1} | {m.sum()} | {np.median(c[m, 2]):.2f} | {100 * np.median(c[m, 1]):+.1f} |")
     a_gt = np.array(angles.pop("ground truth"))
-    print(f"\n| relative rotation from | angle / ground truth's | RMS difference (°) |\n|---|---|---|")
+    print("\n| relative rotation from | angle / ground truth's | RMS difference (°) |\n|---|---|---|")
     for name, a in angles.items():
         a = np.array(a)
         print(f"| {name} | {(a * a_gt).sum() / (a_gt**2).sum():.3f} | {np.sqrt(((a - a_gt) ** 2).mean()):.2f} |")

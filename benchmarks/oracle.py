@@ -17,13 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-
 from aceslam.eval.ate import ate_rmse
 from aceslam.geometry import invert_pose
-from aceslam.presets import preset_config
-from aceslam.slam.runner import run_slam
 from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.tum import TumSequence
+from aceslam.presets import preset_config
+from aceslam.slam.runner import run_slam
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -76,7 +75,9 @@ def main() -> None:
     cfg = preset_config(None, mode="offline").with_overrides(seed=args.seed)
     oracle = run_oracle(seq, cfg)
     tracked = float("nan") if args.oracle_only else ate_rmse(seq.ground_truth, run_slam(seq, cfg).keyframe_trajectory).rmse_m
-    print(f"| sequence | frames | oracle ATE (m) | tracked ATE (m) |\n|---|---|---|---|\n| {args.sequence} | {len(seq)} | {oracle:.3f} | {tracked:.3f} |")
+    print(
+        f"| sequence | frames | oracle ATE (m) | tracked ATE (m) |\n|---|---|---|---|\n| {args.sequence} | {len(seq)} | {oracle:.3f} | {tracked:.3f} |"
+    )
 
 
 if __name__ == "__main__":

@@ -50,9 +50,7 @@ def _import_open3d():
     return o3d
 
 
-def run_open3d_odometry(
-    seq: RGBDSequence, max_frames: int | None = None, with_motion_prior: bool = False
-) -> PeerResult:
+def run_open3d_odometry(seq: RGBDSequence, max_frames: int | None = None, with_motion_prior: bool = False) -> PeerResult:
     """Open3D frame-to-frame RGB-D odometry (``RGBDOdometryJacobianFromHybridTerm``) on ``seq``.
 
     Each frame is registered against the previous one with ``OdometryOption()`` defaults and the
@@ -93,9 +91,7 @@ def run_open3d_odometry(
         t0 = time.perf_counter()
         # source = current, target = previous: the result maps current-camera points into the
         # previous camera, i.e. prev_from_cur.
-        ok, T, _info = o3d.pipelines.odometry.compute_rgbd_odometry(
-            cur, prev, pinhole, init, jacobian, option
-        )
+        ok, T, _info = o3d.pipelines.odometry.compute_rgbd_odometry(cur, prev, pinhole, init, jacobian, option)
         spent_s += conv_s + (time.perf_counter() - t0)
         T = np.asarray(T, dtype=np.float64)
         if ok and np.all(np.isfinite(T)):

@@ -21,9 +21,8 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-
 
 import httpx  # noqa: E402
 import numpy as np
@@ -31,9 +30,9 @@ import torch
 
 from aceslam.artifact import build_artifact, generate_keypair, load_private_key, serialize
 from aceslam.config import SlamConfig
+from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.reloc.query import features_to_query
 from aceslam.slam.runner import run_slam
-from aceslam.io.synthetic import SyntheticSequence, preset
 
 FEATURES = (1024, 2048, 4096)
 CLIENTS = (1, 4, 16)
@@ -59,7 +58,9 @@ def free_port() -> int:
 def start_server(data_dir: Path, device: str) -> tuple[subprocess.Popen, str]:
     port = free_port()
     env = {**os.environ, "ACESLAM_DEVICE": device, "ACESLAM_LOG_LEVEL": "WARNING"}
-    proc = subprocess.Popen([sys.executable, "-m", "aceslam_server.cli", "serve", "--port", str(port), "--data-dir", str(data_dir)], env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "aceslam_server.cli", "serve", "--port", str(port), "--data-dir", str(data_dir)], env=env
+    )
     url = f"http://127.0.0.1:{port}"
     for _ in range(300):
         try:
@@ -91,13 +92,19 @@ def run_level(url: str, headers: dict, map_id: str, body: bytes, clients: int, q
     with ThreadPoolExecutor(clients) as pool:
         lat = np.array([x for xs in pool.map(client, range(clients)) for x in xs])
     wall = time.perf_counter() - t0
-    return {"p50_ms": float(np.percentile(lat, 50)), "p99_ms": float(np.percentile(lat, 99)), "qps": len(lat) / wall, "queries": len(lat)}
+    return {
+        "p50_ms": float(np.percentile(lat, 50)),
+        "p99_ms": float(np.percentile(lat, 99)),
+        "qps": len(lat) / wall,
+        "queries": len(lat),
+    }
 
 
 def hardware() -> dict:
     cpu = platform.processor() or platform.machine()
     try:
-        cpu = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
     hw = {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version()}
@@ -119,8 +126,12 @@ def main(argv: list[str] | None = None) -> int:
         data_dir = tmp / "data"
         cli = [sys.executable, "-m", "aceslam_server.cli"]
         subprocess.run(cli + ["trust", "add", str(pub), "--data-dir", str(data_dir)], check=True, capture_output=True)
-        key = subprocess.run(cli + ["keys", "create", "--tenant", "bench", "--scopes", "maps:write,localize", "--data-dir", str(data_dir)],
-                             check=True, capture_output=True, text=True).stdout.strip()
+        key = subprocess.run(
+            cli + ["keys", "create", "--tenant", "bench", "--scopes", "maps:write,localize", "--data-dir", str(data_dir)],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
         headers = {"Authorization": f"Bearer {key}", "Content-Type": "application/octet-stream"}
         proc, url = start_server(data_dir, args.device)
         try:
@@ -129,14 +140,27 @@ def main(argv: list[str] | None = None) -> int:
             for n in FEATURES:
                 body = features_to_query(feats, max_features=n)
                 for c in CLIENTS:
-                    row = {"features": n, "clients": c, "request_bytes": len(body), **run_level(url, headers, map_id, body, c, args.queries)}
+                    row = {
+                        "features": n,
+                        "clients": c,
+                        "request_bytes": len(body),
+                        **run_level(url, headers, map_id, body, c, args.queries),
+                    }
                     rows.append(row)
-                    print(f"{n:5d} features  {c:2d} clients  p50 {row['p50_ms']:6.1f} ms  p99 {row['p99_ms']:6.1f} ms  {row['qps']:6.1f} q/s", flush=True)
+                    print(
+                        f"{n:5d} features  {c:2d} clients  p50 {row['p50_ms']:6.1f} ms  p99 {row['p99_ms']:6.1f} ms  {row['qps']:6.1f} q/s",
+                        flush=True,
+                    )
         finally:
             proc.terminate()
             proc.wait(10)
-    result = {"date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"), "device": args.device,
-              "hardware": hardware(), "queries_per_cell": args.queries, "rows": rows}
+    result = {
+        "date_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "device": args.device,
+        "hardware": hardware(),
+        "queries_per_cell": args.queries,
+        "rows": rows,
+    }
     print(json.dumps(result["hardware"]))
     print("| features | clients | p50 ms | p99 ms | queries/s |\n|---|---|---|---|---|")
     for r in rows:

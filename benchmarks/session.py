@@ -27,13 +27,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
 
 from _common import local_server, stream_realtime  # noqa: E402
-
 from aceslam.eval.ate import ate_rmse  # noqa: E402
-from aceslam.presets import preset_config  # noqa: E402
-from aceslam.slam.runner import run_slam  # noqa: E402
 from aceslam.io.sequence import RGBDSequence  # noqa: E402
 from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
 from aceslam.io.trajectory import poses_from_list  # noqa: E402
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
 from aceslam_client import CameraModel, Client  # noqa: E402
 
 
@@ -109,7 +108,11 @@ def main() -> None:
     args = p.parse_args()
 
     f = 525.0 * args.width / 640
-    seq = InMemory(SyntheticSequence(preset("demo", num_frames=args.frames, width=args.width, height=args.width * 3 // 4, fx=f, fy=f, seed=args.seed)))
+    seq = InMemory(
+        SyntheticSequence(
+            preset("demo", num_frames=args.frames, width=args.width, height=args.width * 3 // 4, fx=f, fy=f, seed=args.seed)
+        )
+    )
     rows = []
     with local_server() as server:
         cache = server.data_dir / "client-cache"
@@ -119,16 +122,23 @@ def main() -> None:
             print(f"run {rep}: local {rows[-2]['ate_kf_m']:.3f} m, session {rows[-1]['ate_kf_m']:.3f} m", flush=True)
 
     cols = ["method", "run", "ate_kf_m", "ate_online_m", "frames_processed", "keyframes", "map_steps", "wall_s"]
-    print(f"\n{args.frames} frames {args.width}x{args.width * 3 // 4} @ 30 Hz, demo seed {args.seed}, {platform.machine()} "
-          f"{__import__('os').cpu_count()} cores")
+    print(
+        f"\n{args.frames} frames {args.width}x{args.width * 3 // 4} @ 30 Hz, demo seed {args.seed}, {platform.machine()} "
+        f"{__import__('os').cpu_count()} cores"
+    )
     print("| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
     for r in rows:
         print("| " + " | ".join(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
     mean = {m: float(np.mean([r["ate_kf_m"] for r in rows if r["method"] == m])) for m in ("local SDK", "session")}
-    print(f"mean keyframe ATE: local {mean['local SDK']:.3f} m, session {mean['session']:.3f} m, "
-          f"ratio {mean['session'] / mean['local SDK']:.2f}")
+    print(
+        f"mean keyframe ATE: local {mean['local SDK']:.3f} m, session {mean['session']:.3f} m, "
+        f"ratio {mean['session'] / mean['local SDK']:.2f}"
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"frames": args.frames, "width": args.width, "seed": args.seed, "rows": rows, "mean_ate_kf_m": mean}, indent=2) + "\n")
+    args.out.write_text(
+        json.dumps({"frames": args.frames, "width": args.width, "seed": args.seed, "rows": rows, "mean_ate_kf_m": mean}, indent=2)
+        + "\n"
+    )
 
 
 if __name__ == "__main__":

@@ -20,14 +20,13 @@ from pathlib import Path
 
 import torch
 
-
+from aceslam.artifact.maps import write_map_file  # noqa: E402
 from aceslam.errors import InputError  # noqa: E402
 from aceslam.eval.ate import ate_rmse  # noqa: E402
-from aceslam.artifact.maps import write_map_file  # noqa: E402
-from aceslam.presets import preset_config  # noqa: E402
-from aceslam.slam.runner import run_slam  # noqa: E402
 from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
 from aceslam.io.tum import TumSequence  # noqa: E402
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -138,15 +137,42 @@ def main() -> None:
                     for seed in range(args.seed, args.seed + args.seeds):
                         t0 = time.time()
                         runs.append(run_ours(seq, mode, head, seed, tmp))
-                        print(f"# {name} {mode} {head} seed {seed}: {json.dumps(runs[-1])} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+                        print(
+                            f"# {name} {mode} {head} seed {seed}: {json.dumps(runs[-1])} ({time.time() - t0:.0f} s)",
+                            file=sys.stderr,
+                            flush=True,
+                        )
                     rows.append({"sequence": name, "method": f"ace-slam {head}", "mode": mode, **_mean(runs)})
             if not args.no_peer:
                 p = run_peer(seq)
                 if p:
                     print(f"# {name} open3d: {json.dumps(p)}", file=sys.stderr, flush=True)
-                    rows.append({"sequence": name, "method": "open3d f2f hybrid", "mode": "every frame", "ate_m": p["ate_m"], "ms_per_frame": p["ms_per_frame"]})
+                    rows.append(
+                        {
+                            "sequence": name,
+                            "method": "open3d f2f hybrid",
+                            "mode": "every frame",
+                            "ate_m": p["ate_m"],
+                            "ms_per_frame": p["ms_per_frame"],
+                        }
+                    )
     hw = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, torch {torch.__version__}, {'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'CPU only'}"
-    cols = ["sequence", "method", "mode", "ate_m", "ate_runs_m", "ate_before_finalize_m", "online_ate_m", "rt_factor", "frames_pct", "ms_features", "ms_reloc", "ms_map_step", "ms_per_frame", "map_kb"]
+    cols = [
+        "sequence",
+        "method",
+        "mode",
+        "ate_m",
+        "ate_runs_m",
+        "ate_before_finalize_m",
+        "online_ate_m",
+        "rt_factor",
+        "frames_pct",
+        "ms_features",
+        "ms_reloc",
+        "ms_map_step",
+        "ms_per_frame",
+        "map_kb",
+    ]
     print(f"\nhardware: {hw}\n")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))

@@ -25,14 +25,13 @@ from pathlib import Path
 
 # this file is named like the stdlib's `profile` (which torch imports via cProfile): take its own
 # folder off the import path before anything imports it
-
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from aceslam.presets import preset_config  # noqa: E402
-from aceslam.slam.runner import run_slam  # noqa: E402
 from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
 from aceslam.io.tum import TumSequence, write_tum_sequence  # noqa: E402
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
 
 # (stage, thread, what it is), in pipeline order; "cycle" contains window_* , feature_sampling, map_step
 STAGES = [
@@ -74,8 +73,17 @@ def profile_realtime(seq, preset_name: str, device: str) -> dict:
     for name, thread, what in STAGES:
         if name in t:
             s = t[name]
-            rows.append({"stage": name, "thread": thread, "what": what, "calls": s["calls"], "total_ms": s["total_ms"],
-                         "ms_per_call": s["ms_per_call"], "share_of_wall": s["total_ms"] / wall_ms})
+            rows.append(
+                {
+                    "stage": name,
+                    "thread": thread,
+                    "what": what,
+                    "calls": s["calls"],
+                    "total_ms": s["total_ms"],
+                    "ms_per_call": s["ms_per_call"],
+                    "share_of_wall": s["total_ms"] / wall_ms,
+                }
+            )
     busy_map = sum(t[k]["total_ms"] for k in ("cycle", "relocalize", "bootstrap") if k in t)
     return {
         "sequence": seq.name,
@@ -115,19 +123,29 @@ def cycle_cost(num_frames: int, preset_name: str, device: str, tmp: Path, seed: 
         return float(np.median(trace[sel, 1])) if sel.any() else float("nan")
 
     early, late = around(100), around(num_frames - 51)
-    return {"frames": num_frames, "ms_per_cycle_at_100": early, "ms_per_cycle_at_end": late,
-            "ratio": late / early, "keyframes": len(run.system.keyframes), "rt_factor": run.rt_factor}
+    return {
+        "frames": num_frames,
+        "ms_per_cycle_at_100": early,
+        "ms_per_cycle_at_end": late,
+        "ratio": late / early,
+        "keyframes": len(run.system.keyframes),
+        "rt_factor": run.rt_factor,
+    }
 
 
 def print_table(p: dict) -> None:
     print(f"\n## real-time profile: {p['sequence']} (preset {p['preset']}), {hardware()}")
-    print(f"frames {p['frames_processed']}/{p['frames_total']} ({p['pct_frames']:.0f}%), {p['frames_per_s']:.1f} frames/s, "
-          f"RT-factor {p['rt_factor']:.2f}, map steps {p['map_steps']} ({p['map_steps_per_s']:.0f}/s, "
-          f"{p['samples_per_s']:.0f} samples/s), keyframes {p['keyframes']}, mapping thread busy {100 * p['mapping_thread_busy']:.0f}%")
+    print(
+        f"frames {p['frames_processed']}/{p['frames_total']} ({p['pct_frames']:.0f}%), {p['frames_per_s']:.1f} frames/s, "
+        f"RT-factor {p['rt_factor']:.2f}, map steps {p['map_steps']} ({p['map_steps_per_s']:.0f}/s, "
+        f"{p['samples_per_s']:.0f} samples/s), keyframes {p['keyframes']}, mapping thread busy {100 * p['mapping_thread_busy']:.0f}%"
+    )
     print("| stage | thread | calls | total ms | ms/call | % of wall |")
     print("|---|---|---|---|---|---|")
     for r in p["stages"]:
-        print(f"| {r['stage']} | {r['thread']} | {r['calls']} | {r['total_ms']:.0f} | {r['ms_per_call']:.2f} | {100 * r['share_of_wall']:.1f} |")
+        print(
+            f"| {r['stage']} | {r['thread']} | {r['calls']} | {r['total_ms']:.0f} | {r['ms_per_call']:.2f} | {100 * r['share_of_wall']:.1f} |"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -150,9 +168,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.long:
             c = cycle_cost(args.long, args.preset, args.device, Path(tmp))
             result["cycle_cost"] = c
-            print(f"\n## cost per cycle (real-time sweep, {c['frames']} frames, {c['keyframes']} keyframes, RT-factor "
-                  f"{c['rt_factor']:.2f}): median {c['ms_per_cycle_at_100']:.1f} ms around frame 100, "
-                  f"{c['ms_per_cycle_at_end']:.1f} ms around frame {c['frames'] - 51} (ratio {c['ratio']:.2f})")
+            print(
+                f"\n## cost per cycle (real-time sweep, {c['frames']} frames, {c['keyframes']} keyframes, RT-factor "
+                f"{c['rt_factor']:.2f}): median {c['ms_per_cycle_at_100']:.1f} ms around frame 100, "
+                f"{c['ms_per_cycle_at_end']:.1f} ms around frame {c['frames'] - 51} (ratio {c['ratio']:.2f})"
+            )
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0

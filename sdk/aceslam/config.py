@@ -110,9 +110,13 @@ class TrackingConfig:
 
     match_min_similarity: float = 0.7  # cosine for a mutual keypoint match to a reference keyframe (1 = no matches)
     match_keyframes_back: int = 3  # the reference keyframe: 1 = the newest, 3 = the third newest
-    match_consistency_m: float = 0.0  # drop a match whose world point disagrees with the keyframe twice as far back by more, metres (0 = off)
+    match_consistency_m: float = (
+        0.0  # drop a match whose world point disagrees with the keyframe twice as far back by more, metres (0 = off)
+    )
     match_consistency_min: int = 30  # ... unless fewer matches than this would remain
-    motion_model_max_gap_s: float = 0.5  # constant-velocity prior from the last two usable frames at most this far apart, s (0 = off)
+    motion_model_max_gap_s: float = (
+        0.5  # constant-velocity prior from the last two usable frames at most this far apart, s (0 = off)
+    )
     motion_model_max_ratio: float = 3.0  # the prior extrapolates at most this many of their intervals
     max_consecutive_failures: int = 3  # after this many failed frames the next is used at the last pose (lost tracking recovers)
 
@@ -137,7 +141,9 @@ class KeyframeConfig:
     min_inlier_ratio: float = 0.2  # λ_min: ... or when λ is below this
     min_static_share: float = 0.7  # a view with less static content waits (0 = never waits)
     max_wait_s: float = 1.0  # ... at most this long since the last keyframe, s (0 = no limit)
-    wait_max_speed_mps: float = 0.2  # ... and only when the camera moved slower than this as the view filled, m/s (0 = always wait)
+    wait_max_speed_mps: float = (
+        0.2  # ... and only when the camera moved slower than this as the view filled, m/s (0 = always wait)
+    )
     crowd_clear_s: float = 1.0  # the measured speed holds until the view has been clear this long, s
 
     def __post_init__(self) -> None:
@@ -154,7 +160,9 @@ class MovingConfig:
     """Moving content kept out of scoring and training (docs/design.md#moving-content)."""
 
     threshold_m: float = 0.15  # a matched keypoint whose world point moved more since its reference is moving, metres (0 = off)
-    radius_m: float = 0.2  # dense features with more moving than static keypoints within this (3D, camera frame) are masked, metres
+    radius_m: float = (
+        0.2  # dense features with more moving than static keypoints within this (3D, camera frame) are masked, metres
+    )
     map_check: bool = True  # masked features the map already explains at the frame's pose are static again
 
     def __post_init__(self) -> None:
@@ -214,7 +222,9 @@ class SlamConfig:
     finalize: FinalizeConfig = field(default_factory=FinalizeConfig)
     mode: Mode = "realtime"  # strict real time (frames skipped while busy) or offline (every frame)
     realtime_max_fps: float = 10.0  # real time: frames taken per second at most (0 = as many as extraction keeps up with)
-    realtime_async_window: bool = False  # real time: the idle extraction thread prepares the next window (docs/design.md#real-time)
+    realtime_async_window: bool = (
+        False  # real time: the idle extraction thread prepares the next window (docs/design.md#real-time)
+    )
     device: Device = "auto"  # "auto" = CUDA when present
     seed: int = 0  # head initialisation and every random draw of the run
     preset: str = "default"  # the preset this config came from (recorded in outputs)
@@ -226,7 +236,7 @@ class SlamConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-    def with_overrides(self, **sections: Any) -> "SlamConfig":
+    def with_overrides(self, **sections: Any) -> SlamConfig:
         """Copy with fields replaced, e.g. ``with_overrides(head={"kind": "hommlp"}, mode="offline")``."""
         kwargs: dict[str, Any] = {}
         for key, value in sections.items():

@@ -5,8 +5,8 @@ from __future__ import annotations
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 
 class StageTimer:
@@ -21,7 +21,7 @@ class StageTimer:
         self.traces: dict[str, list[tuple[float, float]]] = {name: [] for name in trace}
 
     @contextmanager
-    def maybe(self: "StageTimer | None", name: str) -> Iterator[None]:
+    def maybe(self: StageTimer | None, name: str) -> Iterator[None]:
         """``timer.stage(name)`` when there is a timer (``StageTimer.maybe(None, ...)`` is a no-op)."""
         if self is None:
             yield

@@ -13,6 +13,7 @@ import secrets
 from dataclasses import dataclass
 
 from fastapi import Request
+from fastapi.requests import HTTPConnection
 
 from .errors import ProblemError
 from .storage import Storage
@@ -53,7 +54,7 @@ def create_key(storage: Storage, tenant: str, scopes: frozenset[str]) -> str:
     return key
 
 
-def _bearer(request: Request) -> str:
+def _bearer(request: HTTPConnection) -> str:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     token = token.strip()
@@ -62,7 +63,7 @@ def _bearer(request: Request) -> str:
     return token
 
 
-def authenticate(request: Request, storage: Storage) -> Principal:
+def authenticate(request: HTTPConnection, storage: Storage) -> Principal:
     record = storage.lookup_key(hash_key(_bearer(request)))
     if record is None:
         raise ProblemError(401, "unauthorized", "unknown or revoked API key", {"WWW-Authenticate": "Bearer"})

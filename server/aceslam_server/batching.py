@@ -13,13 +13,20 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Awaitable, Callable
+from typing import Protocol, TypeVar
 
 import torch
 
 from .compute import LoadedMap, MapKey
 from .metrics import Metrics
 
-RunInThread = Callable[[Callable[[], object]], Awaitable[object]]
+T = TypeVar("T")
+
+
+class RunInThread(Protocol):
+    """Runs a blocking function in a worker thread and awaits its result."""
+
+    def __call__(self, fn: Callable[[], T], /) -> Awaitable[T]: ...
 
 
 class HeadBatcher:

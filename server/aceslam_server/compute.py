@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import torch
+
 from aceslam.artifact import MapArtifact
 from aceslam.config import RansacConfig
 from aceslam.reloc.heads import SceneHead
@@ -184,7 +185,10 @@ class Localizer:
         dist = np.asarray(camera.dist, dtype=np.float64) if camera.dist else None
         try:
             ok, rvec, tvec, inl = cv2.solvePnPRansac(
-                world_M3, keypoints_M2, camera.K_33, dist,
+                world_M3,
+                keypoints_M2,
+                camera.K_33,
+                dist,
                 iterationsCount=self.settings.pnp_iterations,
                 reprojectionError=self.settings.pnp_reprojection_px,
                 confidence=0.999,

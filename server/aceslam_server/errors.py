@@ -12,12 +12,13 @@ from __future__ import annotations
 import logging
 from http import HTTPStatus
 
-from aceslam import errors as sdk
-from aceslam_client.protocol import WireError
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from aceslam import errors as sdk
+from aceslam_client.protocol import WireError
 
 from . import AceSlamServerError
 
@@ -81,7 +82,10 @@ def problem(status: int, code: str, detail: str = "", headers: dict[str, str] | 
 
 
 def _validation_detail(exc: RequestValidationError) -> tuple[str, list[dict]]:
-    errs = [{"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))} for e in exc.errors()]
+    errs = [
+        {"loc": [str(x) for x in e.get("loc", ())], "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))}
+        for e in exc.errors()
+    ]
     first = errs[0] if errs else {"loc": [], "msg": "invalid request"}
     return f"{'.'.join(first['loc'])}: {first['msg']}", errs
 

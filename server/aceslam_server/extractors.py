@@ -19,12 +19,13 @@ from pathlib import Path
 from typing import Annotated
 
 import anyio.to_thread
+from fastapi import APIRouter, FastAPI, Request, Response
+from fastapi import Path as PathParam
+
 from aceslam.config import FeatureConfig
 from aceslam.features.extractors import sha256_file
 from aceslam.features.onnx_export import export_extractor
 from aceslam_client.protocol.models import ExtractorInfo, ExtractorList
-from fastapi import APIRouter, FastAPI, Request, Response
-from fastapi import Path as PathParam
 
 from .errors import ProblemError
 from .routes import _problems
@@ -36,7 +37,6 @@ ONNX_MEDIA_TYPE = "application/octet-stream"
 #: extractors the server can export (the ACE encoder needs user weights: never served)
 EXPORTABLE: dict[str, FeatureConfig] = {"xfeat-dense": FeatureConfig(kind="xfeat")}
 EXTRACTOR_ID = PathParam(min_length=1, max_length=64, pattern=r"^[a-z0-9][a-z0-9._-]*$")
-
 
 
 class ExtractorStore:
@@ -104,8 +104,12 @@ async def list_extractors(request: Request) -> ExtractorList:
     return ExtractorList(extractors=infos)
 
 
-@router.get("/{extractor_id}/info", response_model=ExtractorInfo, summary="an extractor model's hashes, dim, scale",
-            responses=_problems(404, 422))
+@router.get(
+    "/{extractor_id}/info",
+    response_model=ExtractorInfo,
+    summary="an extractor model's hashes, dim, scale",
+    responses=_problems(404, 422),
+)
 async def extractor_info(request: Request, extractor_id: Annotated[str, EXTRACTOR_ID]) -> ExtractorInfo:
     return await anyio.to_thread.run_sync(store(request).info, extractor_id)
 

@@ -27,8 +27,11 @@ class Metrics:
             "aceslam_http_request_duration_seconds", "HTTP request latency", ["route"], buckets=_LATENCY_BUCKETS, registry=r
         )
         self.localize_seconds = Histogram(
-            "aceslam_localize_duration_seconds", "localize compute latency (decode to pose)", ["kind"],
-            buckets=_LATENCY_BUCKETS, registry=r,
+            "aceslam_localize_duration_seconds",
+            "localize compute latency (decode to pose)",
+            ["kind"],
+            buckets=_LATENCY_BUCKETS,
+            registry=r,
         )
         self.localize_results = Counter("aceslam_localize_results", "localize outcomes", ["kind", "success"], registry=r)
         self.maps_loaded = Gauge("aceslam_maps_loaded", "maps held in the model cache", registry=r)

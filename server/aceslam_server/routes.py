@@ -9,10 +9,11 @@ from __future__ import annotations
 import time
 from typing import Annotated
 
-from aceslam import __version__ as sdk_version
-from aceslam_client.protocol.models import Health, LocalizeResponse, MapInfo, MapList, Problem, Ready
 from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from fastapi.responses import JSONResponse
+
+from aceslam import __version__ as sdk_version
+from aceslam_client.protocol.models import Health, LocalizeResponse, MapInfo, MapList, Problem, Ready
 
 from .auth import Principal, require
 from .body import read_limited
@@ -64,7 +65,9 @@ async def ready(svc: Svc) -> JSONResponse:
     openapi_extra=_binary_body("the .acemap file, at most 32 MB; its signature must verify against the trusted keys"),
     responses=_problems(400, 401, 403, 409, 413, 422),
 )
-async def upload_map(request: Request, svc: Svc, response: Response, who: Annotated[Principal, Depends(require("maps:write"))]) -> MapInfo:
+async def upload_map(
+    request: Request, svc: Svc, response: Response, who: Annotated[Principal, Depends(require("maps:write"))]
+) -> MapInfo:
     async with svc.upload_slots:  # bounds the memory held by uploads in flight
         data = await read_limited(request, svc.settings.max_upload_bytes)
         record = await svc.upload(who, data)
@@ -89,7 +92,9 @@ async def get_map(svc: Svc, who: Annotated[Principal, Depends(require("maps:read
 
 
 @router.delete("/maps/{map_id}", status_code=204, summary="delete a map", responses=_problems(401, 403, 404, 422))
-async def delete_map(svc: Svc, who: Annotated[Principal, Depends(require("maps:write"))], map_id: Annotated[str, MAP_ID]) -> Response:
+async def delete_map(
+    svc: Svc, who: Annotated[Principal, Depends(require("maps:write"))], map_id: Annotated[str, MAP_ID]
+) -> Response:
     await svc.delete_map(who, map_id)
     return Response(status_code=204)
 

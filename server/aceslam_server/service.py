@@ -16,6 +16,7 @@ from typing import TypeVar
 import anyio
 import anyio.to_thread
 import torch
+
 from aceslam.artifact import MapArtifact, load_trusted_keys, parse
 from aceslam.device import resolve_device
 from aceslam_client.protocol.models import LocalizeResponse, MapInfo, Timings, pose_fields
@@ -77,7 +78,9 @@ class Services:
         self.upload_slots = anyio.Semaphore(settings.max_concurrent_uploads)
         use_batching = settings.batching == "on" or (settings.batching == "auto" and self.device.type == "cuda")
         self.batcher = HeadBatcher(settings.batch_window_ms / 1000, self._compute, metrics) if use_batching else None
-        log.info("compute device %s, batching %s, cache %d maps", self.device, "on" if self.batcher else "off", settings.cache_size)
+        log.info(
+            "compute device %s, batching %s, cache %d maps", self.device, "on" if self.batcher else "off", settings.cache_size
+        )
 
     # --- helpers ------------------------------------------------------------------------------
 
@@ -114,7 +117,9 @@ class Services:
         artifact = await self._io(lambda: parse(data, self.trusted_keys(), allow_unsigned=False))
         sha = hashlib.sha256(data).hexdigest()
         try:
-            record = await self._io(self.storage.add_map, principal.tenant_id, artifact.map_id, data, sha, map_info_dict(artifact))
+            record = await self._io(
+                self.storage.add_map, principal.tenant_id, artifact.map_id, data, sha, map_info_dict(artifact)
+            )
         except MapExistsError:
             raise ProblemError(409, "map_exists", f"map {artifact.map_id} is already registered") from None
         log.info("map %s registered (%d bytes, signer %s)", artifact.map_id, len(data), artifact.signer_key_id)
@@ -143,7 +148,8 @@ class Services:
         dim = int(record.info["extractor"]["descriptor_dim"])
         if query.descriptor_dim != dim:
             raise ProblemError(
-                422, "descriptor_dim_mismatch",
+                422,
+                "descriptor_dim_mismatch",
                 f"{query.descriptor_dim}-d descriptors sent, map {map_id} was built from {dim}-d "
                 f"{record.info['extractor']['id']} descriptors",
             )
@@ -154,12 +160,13 @@ class Services:
             outcome = await self._localize_batched(key, query)
         kind = "rgbd" if query.kind == KIND_RGBD else "rgb"
         total_ms = (time.perf_counter() - started) * 1000
-        self.metrics.localize_seconds.labels(kind).observe((time.perf_counter() - t0))
+        self.metrics.localize_seconds.labels(kind).observe(time.perf_counter() - t0)
         self.metrics.localize_results.labels(kind, str(outcome.success).lower()).inc()
         return self._response(map_id, outcome, decode_ms, total_ms)
 
     async def _localize_batched(self, key: MapKey, query) -> Outcome:
         lm, prepared = await self._compute(lambda: (self.cache.get(key), self.localizer.prepare(query)))
+        assert self.batcher is not None  # only called when batching is on
         world, predict_ms = await self.batcher.predict(lm, prepared.descriptors_MD)
         return await self._compute(lambda: self.localizer.solve(prepared, world, predict_ms))
 

@@ -20,11 +20,16 @@ import logging
 import os
 import threading
 import uuid
+from collections.abc import Iterator, MutableMapping
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any
 
 import anyio.to_thread
 import numpy as np
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+from fastapi import APIRouter, FastAPI, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
 from aceslam.artifact import (
     PRIVATE_KEY_NAME,
     build_artifact,
@@ -35,10 +40,10 @@ from aceslam.artifact import (
     serialize,
 )
 from aceslam.errors import AceSlamError
-from aceslam.features.extractors import xfeat_weights_path, sha256_file
-from aceslam.slam.live import LiveSlam, LiveSummary, frame_features, warm_up
+from aceslam.features.extractors import sha256_file, xfeat_weights_path
 from aceslam.presets import preset_config
 from aceslam.slam.frames import FrameResult
+from aceslam.slam.live import LiveSlam, LiveSummary, frame_features, warm_up
 from aceslam_client.protocol import WireError
 from aceslam_client.protocol.framing import FRAME_HEADER_BYTES, decode_frame
 from aceslam_client.protocol.messages import (
@@ -51,8 +56,6 @@ from aceslam_client.protocol.messages import (
     StartMessage,
     client_message,
 )
-from fastapi import APIRouter, FastAPI, WebSocket, WebSocketDisconnect
-from pydantic import ValidationError
 
 from . import AceSlamServerError
 from .auth import Principal, authenticate
@@ -91,7 +94,7 @@ class SessionManager:
         self.settings = settings
         self._lock = threading.Lock()
         self._active = 0
-        self._key = None
+        self._key: Ed25519PrivateKey | None = None
         self._warm: set[int] = set()
 
     @contextmanager
@@ -112,7 +115,9 @@ class SessionManager:
             if descriptor_dim in self._warm:
                 return
             self._warm.add(descriptor_dim)
-        log.info("SLAM warm-up for %d-d descriptors took %.1f s", descriptor_dim, warm_up(config, descriptor_dim, self.services.device))
+        log.info(
+            "SLAM warm-up for %d-d descriptors took %.1f s", descriptor_dim, warm_up(config, descriptor_dim, self.services.device)
+        )
 
     def signing_key(self):
         """The server's Ed25519 key (created on first use), whose public key the server trusts."""
@@ -146,7 +151,9 @@ def _check_extractor(start: StartMessage) -> str:
         return start.weights_sha256
     dim, sha = known[0], known[1]()
     if start.descriptor_dim != dim:
-        raise SessionFailure(422, "descriptor_dim_mismatch", f"{start.extractor_id} gives {dim}-d descriptors, not {start.descriptor_dim}")
+        raise SessionFailure(
+            422, "descriptor_dim_mismatch", f"{start.extractor_id} gives {dim}-d descriptors, not {start.descriptor_dim}"
+        )
     if start.weights_sha256 is not None and start.weights_sha256 != sha:
         raise SessionFailure(422, "extractor_mismatch", f"{start.extractor_id} weights differ from the server's ({sha[:12]}...)")
     return sha
@@ -154,9 +161,14 @@ def _check_extractor(start: StartMessage) -> str:
 
 def _pose_message(r: FrameResult, skipped: int) -> str:
     return PoseMessage(
-        index=r.index, timestamp=r.timestamp, world_from_cam=np.asarray(r.world_from_cam, np.float64).tolist(),
-        inlier_ratio=min(max(float(r.inlier_ratio), 0.0), 1.0), inliers=int(r.inliers), success=bool(r.success),
-        is_keyframe=bool(r.is_keyframe), skipped=skipped,
+        index=r.index,
+        timestamp=r.timestamp,
+        world_from_cam=np.asarray(r.world_from_cam, np.float64).tolist(),
+        inlier_ratio=min(max(float(r.inlier_ratio), 0.0), 1.0),
+        inliers=int(r.inliers),
+        success=bool(r.success),
+        is_keyframe=bool(r.is_keyframe),
+        skipped=skipped,
     ).model_dump_json()
 
 
@@ -173,17 +185,21 @@ class _Session:
         self.loop = asyncio.get_running_loop()
         self.live: LiveSlam | None = None
 
-    async def _receive(self) -> dict:
+    def _slam(self) -> LiveSlam:
+        assert self.live is not None, "used before the session started"
+        return self.live
+
+    async def _receive(self) -> MutableMapping[str, Any]:
         try:
             msg = await asyncio.wait_for(self.ws.receive(), self.settings.session_idle_timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             raise SessionFailure(408, "idle_timeout", f"no message for {self.settings.session_idle_timeout_s} s") from None
         if msg["type"] == "websocket.disconnect":
             raise WebSocketDisconnect(msg.get("code", 1000))
         return msg
 
     @staticmethod
-    def _control(msg: dict):
+    def _control(msg: MutableMapping[str, Any]):
         text = msg.get("text")
         if text is None:
             raise SessionFailure(400, "protocol_error", "expected a JSON control message")
@@ -211,10 +227,15 @@ class _Session:
         await anyio.to_thread.run_sync(self.manager.warm_up, config, start.descriptor_dim)
         self.live = LiveSlam(config, start.descriptor_dim, self.device, on_result=self._on_result, name=f"session-{self.id[:8]}")
         try:
-            await self.ws.send_text(ReadyMessage(
-                session_id=self.id, preset=config.preset, max_fps=config.realtime_max_fps,
-                max_features=self.settings.max_features, max_frame_bytes=self._max_frame_bytes,
-            ).model_dump_json())
+            await self.ws.send_text(
+                ReadyMessage(
+                    session_id=self.id,
+                    preset=config.preset,
+                    max_fps=config.realtime_max_fps,
+                    max_features=self.settings.max_features,
+                    max_frame_bytes=self._max_frame_bytes,
+                ).model_dump_json()
+            )
             log.info("session %s started (tenant %s, preset %s)", self.id, self.principal.tenant, config.preset)
             summary = await self._stream(start)
             finished = await self._register(summary, start, weights_sha)
@@ -240,7 +261,7 @@ class _Session:
                 else:
                     raise SessionFailure(400, "protocol_error", "'start' was already sent")
             try:
-                return await anyio.to_thread.run_sync(self.live.finish)
+                return await anyio.to_thread.run_sync(self._slam().finish)
             except AceSlamError as e:
                 raise SessionFailure(422 if "no frame" in str(e) else 500, "slam_failed", str(e)) from None
         finally:
@@ -255,13 +276,17 @@ class _Session:
         except WireError as e:
             raise SessionFailure(WIRE_STATUS.get(e.code, 400), e.code, str(e)) from None
         if frame.descriptors_ND.shape[1] != descriptor_dim:
-            raise SessionFailure(422, "descriptor_dim_mismatch", f"{frame.descriptors_ND.shape[1]}-d descriptors, the session is {descriptor_dim}-d")
+            raise SessionFailure(
+                422,
+                "descriptor_dim_mismatch",
+                f"{frame.descriptors_ND.shape[1]}-d descriptors, the session is {descriptor_dim}-d",
+            )
         self.frames_received += 1
         if self.frames_received > self.settings.session_max_frames:
             raise SessionFailure(422, "too_many_frames", f"a session takes at most {self.settings.session_max_frames} frames")
         feats = frame_features(frame.index, frame.timestamp, frame.descriptors_ND, frame.points_cam_N3, self.device)
         try:
-            self.live.submit(feats)
+            self._slam().submit(feats)
         except AceSlamError as e:
             raise SessionFailure(500, "slam_failed", str(e)) from None
 
@@ -275,7 +300,7 @@ class _Session:
     async def _send_poses(self) -> None:
         while (result := await self.outbox.get()) is not None:
             try:
-                await self.ws.send_text(_pose_message(result, self.live.skipped))
+                await self.ws.send_text(_pose_message(result, self._slam().skipped))
             except (WebSocketDisconnect, RuntimeError, OSError):
                 return  # the receive side reports the disconnect
 
@@ -283,7 +308,9 @@ class _Session:
         key = await anyio.to_thread.run_sync(self.manager.signing_key)
 
         def artifact_bytes() -> bytes:
-            art = build_artifact(summary.system.head, start.extractor_id, weights_sha, start.descriptor_dim, summary.training_stats())
+            art = build_artifact(
+                summary.system.head, start.extractor_id, weights_sha, start.descriptor_dim, summary.training_stats()
+            )
             return serialize(art, key)
 
         try:
@@ -295,14 +322,23 @@ class _Session:
             raise SessionFailure(e.status, e.code, e.detail) from None
         log.info("session %s registered map %s (%d keyframes)", self.id, record.map_id, len(summary.system.keyframes))
         poses = [
-            KeyframePose(index=kf.features.index, timestamp=kf.features.timestamp, success=bool(r.success),
-                         world_from_cam=np.asarray(r.world_from_cam if r.success else kf.world_from_cam, np.float64).tolist())
+            KeyframePose(
+                index=kf.features.index,
+                timestamp=kf.features.timestamp,
+                success=bool(r.success),
+                world_from_cam=np.asarray(r.world_from_cam if r.success else kf.world_from_cam, np.float64).tolist(),
+            )
             for kf, r in summary.final
         ]
         return FinishedMessage(
-            map_id=record.map_id, size_bytes=record.size_bytes, frames_received=self.frames_received,
-            frames_processed=len(summary.online), frames_skipped=summary.frames_skipped,
-            keyframes=len(summary.system.keyframes), map_steps=summary.system.map_steps_done, keyframe_poses=poses,
+            map_id=record.map_id,
+            size_bytes=record.size_bytes,
+            frames_received=self.frames_received,
+            frames_processed=len(summary.online),
+            frames_skipped=summary.frames_skipped,
+            keyframes=len(summary.system.keyframes),
+            map_steps=summary.system.map_steps_done,
+            keyframe_poses=poses,
         )
 
 

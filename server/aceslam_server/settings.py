@@ -10,9 +10,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from aceslam.config import QUERY_REFINE_ITERATIONS
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from aceslam.config import QUERY_REFINE_ITERATIONS
 
 MB = 1024 * 1024
 

@@ -101,5 +101,7 @@ def test_client_works_without_torch_or_server(onnx_model):
 
 
 def test_plain_import_without_torch():
-    r = subprocess.run([sys.executable, "-c", BLOCKED + "import aceslam_client; print('ok')"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-c", BLOCKED + "import aceslam_client; print('ok')"], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]

@@ -9,7 +9,6 @@ import uuid
 
 import httpx
 import pytest
-from client_helpers import random_features, tiny_map
 
 from aceslam_client import (
     ArtifactRejectedError,
@@ -24,9 +23,10 @@ from aceslam_client import (
     PayloadTooLargeError,
     TransportError,
     UnauthorizedError,
+    _calls,
 )
-from aceslam_client import _calls
 from aceslam_client.errors import ExtractorNotFoundError, ServerError
+from client_helpers import random_features, tiny_map
 
 
 def test_map_lifecycle_and_localize(live, small_frames, small_camera, cache_dir):
@@ -120,8 +120,14 @@ def test_extractor_download_verified_and_cached(live, tmp_path):
 
 
 def _info_json(sha: str) -> dict:
-    return {"extractor_id": "xfeat-dense", "weights_sha256": "a" * 64, "onnx_sha256": sha, "descriptor_dim": 64,
-            "scale": 0.5, "size_bytes": 5}
+    return {
+        "extractor_id": "xfeat-dense",
+        "weights_sha256": "a" * 64,
+        "onnx_sha256": sha,
+        "descriptor_dim": 64,
+        "scale": 0.5,
+        "size_bytes": 5,
+    }
 
 
 def test_tampered_model_is_refused(tmp_path):

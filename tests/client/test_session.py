@@ -9,12 +9,12 @@ import time
 
 import numpy as np
 import pytest
-from client_helpers import random_features
 from websockets.exceptions import ConnectionClosedError
 from websockets.sync.client import connect
 
 from aceslam_client import Client, DescriptorMismatchError, ForbiddenError, UnauthorizedError, UnprocessableError
 from aceslam_client.protocol import StartMessage, encode_frame
+from client_helpers import random_features
 
 
 def _stream_realtime(session, frames, camera, stamps) -> None:
@@ -48,7 +48,9 @@ def test_stream_finish_register_query(live, small_frames, small_sequence, small_
         from aceslam.eval.ate import ate_rmse
         from aceslam.io.trajectory import poses_from_list
 
-        est = poses_from_list([k.timestamp for k in res.keyframe_poses], [np.asarray(k.world_from_cam) for k in res.keyframe_poses])
+        est = poses_from_list(
+            [k.timestamp for k in res.keyframe_poses], [np.asarray(k.world_from_cam) for k in res.keyframe_poses]
+        )
         ate = ate_rmse(small_sequence.ground_truth, est).rmse_m
         print(f"session ATE {ate:.3f} m over {len(est)} keyframes")
         assert ate < 0.25

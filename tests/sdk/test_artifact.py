@@ -141,8 +141,17 @@ def test_layout_is_byte_for_byte_the_documented_one() -> None:
     data = serialize(art, None)
     assert data[:8] == b"ACEMAP\x00\x01" and data[-4:] == b"\x00\x00\x00\x00"
     header = json.loads(data[12 : 12 + struct.unpack_from("<I", data, 8)[0]])
-    assert set(header) == {"format_version", "map_id", "created_utc", "producer", "extractor", "head", "bounds",
-                           "training_stats", "tensors_sha256"}
+    assert set(header) == {
+        "format_version",
+        "map_id",
+        "created_utc",
+        "producer",
+        "extractor",
+        "head",
+        "bounds",
+        "training_stats",
+        "tensors_sha256",
+    }
     assert header["head"] == dataclasses.asdict(SMALL["trimlp"]) and header["format_version"] == 1
 
 
@@ -269,9 +278,7 @@ def test_bad_signature_refused_even_when_unsigned_allowed() -> None:
     good = serialize(art, KEY)
     # a valid signature by another key, relabelled with the trusted key's id
     other = serialize(art, OTHER_KEY)
-    forged = good[: len(good) - len(_trailer(good))] + _trailer(other).replace(
-        key_id(OTHER_KEY).encode(), key_id(KEY).encode()
-    )
+    forged = good[: len(good) - len(_trailer(good))] + _trailer(other).replace(key_id(OTHER_KEY).encode(), key_id(KEY).encode())
     expect("artifact_bad_signature", forged)
     expect("artifact_bad_signature", forged, allow_unsigned=True)
     # a content change re-signed by nobody
@@ -390,7 +397,7 @@ def test_tensor_names_shapes_and_dtype_checked_against_head_config() -> None:
 def test_bad_header_fields_properly_signed(change: dict) -> None:
     art = make_artifact()
     header = dict(art.header_dict(), **change)
-    digest = change["tensors_sha256"] if "tensors_sha256" in change else _AUTO
+    digest = change.get("tensors_sha256", _AUTO)
     data = assemble(header, st_save(dict(art.state_dict)), KEY, digest=digest)
     expect("artifact_bad_header", data)
 
@@ -399,12 +406,20 @@ def test_non_canonical_header_properly_signed() -> None:
     art = make_artifact()
     blob = st_save(dict(art.state_dict))
     header = dict(art.header_dict(), tensors_sha256=hashlib.sha256(blob).hexdigest())
-    for hb in (json.dumps(header, sort_keys=True).encode(), json.dumps(header, separators=(",", ":")).encode(),
-               b"[1]", b"{\"a\":NaN}", b"[" * 100_000):
+    for hb in (
+        json.dumps(header, sort_keys=True).encode(),
+        json.dumps(header, separators=(",", ":")).encode(),
+        b"[1]",
+        b'{"a":NaN}',
+        b"[" * 100_000,
+    ):
         prefix = MAGIC + struct.pack("<I", len(hb)) + hb + struct.pack("<Q", len(blob)) + blob
         sig = KEY.sign(hashlib.sha256(prefix).digest())
-        t = json.dumps({"alg": "ed25519", "key_id": key_id(KEY), "signature": base64.b64encode(sig).decode()},
-                       sort_keys=True, separators=(",", ":")).encode()
+        t = json.dumps(
+            {"alg": "ed25519", "key_id": key_id(KEY), "signature": base64.b64encode(sig).decode()},
+            sort_keys=True,
+            separators=(",", ":"),
+        ).encode()
         expect("artifact_bad_header", prefix + struct.pack("<I", len(t)) + t)
 
 
@@ -546,9 +561,14 @@ def test_fuzz_mutated_blob_with_matching_digest(edits: list) -> None:
 
 
 @FUZZ
-@given(st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4), max_leaves=20),
-       st.sampled_from(sorted(_ART.header_dict())))
+@given(
+    st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+        lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
+        max_leaves=20,
+    ),
+    st.sampled_from(sorted(_ART.header_dict())),
+)
 def test_fuzz_header_values_with_valid_signature(value, field_name: str) -> None:
     """Arbitrary JSON in any header field, properly signed: refused with an ArtifactError or accepted."""
     header = dict(_ART.header_dict(), **{field_name: value})

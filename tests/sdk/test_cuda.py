@@ -5,13 +5,13 @@ import pytest
 import torch
 
 from aceslam.config import HeadConfig, RansacConfig
-from aceslam.presets import preset_config
 from aceslam.eval.ate import ate_rmse
 from aceslam.geometry import make_pose
+from aceslam.io.synthetic import SyntheticSequence, preset
+from aceslam.presets import preset_config
 from aceslam.reloc.heads import build_head
 from aceslam.reloc.ransac import ransac_pose
 from aceslam.slam.runner import run_slam
-from aceslam.io.synthetic import SyntheticSequence, preset
 
 pytestmark = [pytest.mark.cuda, pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")]
 
@@ -32,7 +32,9 @@ def test_ransac_on_cuda_recovers_a_pose():
     rng = np.random.default_rng(0)
     pts = torch.tensor(rng.uniform(-1, 1, (2000, 3)) + [0, 0, 3], dtype=torch.float32, device="cuda")
     T = make_pose(np.eye(3), [0.2, -0.1, 0.3])
-    world = pts @ torch.tensor(T[:3, :3].T, dtype=torch.float32, device="cuda") + torch.tensor(T[:3, 3], dtype=torch.float32, device="cuda")
+    world = pts @ torch.tensor(T[:3, :3].T, dtype=torch.float32, device="cuda") + torch.tensor(
+        T[:3, 3], dtype=torch.float32, device="cuda"
+    )
     world[:600] += torch.randn(600, 3, device="cuda")  # 30% outliers
     r = ransac_pose(pts, world, RansacConfig(max_points=2048), torch.Generator(device="cuda").manual_seed(0))
     assert r.success and np.abs(r.world_from_cam - T).max() < 1e-3

@@ -31,8 +31,9 @@ def _random_trajectory(rng: np.random.Generator, n: int, hz: float = 30.0, jitte
     return Trajectory(np.sort(t), poses)
 
 
-def _noisy_copy(rng: np.random.Generator, traj: Trajectory, sigma_m: float, world_T_44: np.ndarray,
-                stamps: np.ndarray | None = None) -> Trajectory:
+def _noisy_copy(
+    rng: np.random.Generator, traj: Trajectory, sigma_m: float, world_T_44: np.ndarray, stamps: np.ndarray | None = None
+) -> Trajectory:
     """``traj`` resampled (nearest pose) at ``stamps``, moved by ``world_T`` with position noise."""
     if stamps is None:
         idx = np.arange(len(traj))
@@ -161,8 +162,9 @@ def test_equals_evo_on_fr1_rpy_groundtruth() -> None:
         pytest.skip(f"{folder} absent")
     rng = np.random.default_rng(7)
     gt = read_tum_trajectory(folder / "groundtruth.txt")
-    rgb_t = np.array([float(ln.split()[0]) for ln in (folder / "rgb.txt").read_text().splitlines()
-                      if ln and not ln.startswith("#")])
+    rgb_t = np.array(
+        [float(ln.split()[0]) for ln in (folder / "rgb.txt").read_text().splitlines() if ln and not ln.startswith("#")]
+    )
     est = _noisy_copy(rng, gt, 0.02, _rigid(rng), rgb_t[::3] + 0.004)
     evo_rmse, evo_pairs = _evo_ape_rmse(gt, est, 0.02)
     ours = ate_rmse(gt, est)
@@ -182,9 +184,24 @@ def test_equals_evo_ape_cli(tmp_path: Path) -> None:
     write_tum_trajectory(tmp_path / "ref.txt", ref)
     write_tum_trajectory(tmp_path / "est.txt", est)
     env = dict(os.environ, HOME=str(tmp_path))  # evo writes ~/.evo settings on first use
-    out = subprocess.run([exe, "tum", str(tmp_path / "ref.txt"), str(tmp_path / "est.txt"), "-a",
-                          "--t_max_diff", "0.02", "--save_results", str(tmp_path / "res.zip"), "--no_warnings"],
-                         env=env, capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [
+            exe,
+            "tum",
+            str(tmp_path / "ref.txt"),
+            str(tmp_path / "est.txt"),
+            "-a",
+            "--t_max_diff",
+            "0.02",
+            "--save_results",
+            str(tmp_path / "res.zip"),
+            "--no_warnings",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     from evo.tools import file_interface
 
@@ -235,8 +252,12 @@ def test_position_only_alignment_misses_rotation_on_a_rotating_trajectory() -> N
     rng = np.random.default_rng(5)
     n = 40
     t = np.arange(n) / 30.0
-    poses = np.stack([make_pose(quat_xyzw_to_matrix(np.array([0.0, np.sin(a) / 2, 0.0, 1.0])), [0.01 * np.cos(a), 0, 0.01 * np.sin(a)])
-                      for a in np.linspace(0, 1.5, n)])
+    poses = np.stack(
+        [
+            make_pose(quat_xyzw_to_matrix(np.array([0.0, np.sin(a) / 2, 0.0, 1.0])), [0.01 * np.cos(a), 0, 0.01 * np.sin(a)])
+            for a in np.linspace(0, 1.5, n)
+        ]
+    )
     ref = Trajectory(t, poses)
     offset = make_pose(quat_xyzw_to_matrix(np.array([0.0, 0.0, 0.05, 1.0])), [0.3, 0.0, 0.0])  # ~5.7°
     noisy = np.einsum("ij,fjk->fik", offset, poses)

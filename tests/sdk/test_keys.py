@@ -11,7 +11,6 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from aceslam.errors import InputError, KeyFileError
 from aceslam.artifact import (
     default_user_key,
     generate_keypair,
@@ -20,6 +19,7 @@ from aceslam.artifact import (
     load_public_key,
     load_trusted_keys,
 )
+from aceslam.errors import InputError, KeyFileError
 
 
 def mode(path: Path) -> int:
@@ -65,14 +65,19 @@ def test_bad_key_files(tmp_path: Path) -> None:
     garbage.write_bytes(b"-----BEGIN PRIVATE KEY-----\nnot base64\n-----END PRIVATE KEY-----\n")
     ec_key = ec.generate_private_key(ec.SECP256R1())
     ec_priv = tmp_path / "ec.pem"
-    ec_priv.write_bytes(ec_key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                             serialization.NoEncryption()))
+    ec_priv.write_bytes(
+        ec_key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
+    )
     ec_pub = tmp_path / "ec.pub"
-    ec_pub.write_bytes(ec_key.public_key().public_bytes(serialization.Encoding.PEM,
-                                                        serialization.PublicFormat.SubjectPublicKeyInfo))
+    ec_pub.write_bytes(
+        ec_key.public_key().public_bytes(serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo)
+    )
     encrypted = tmp_path / "enc.pem"
-    encrypted.write_bytes(Ed25519PrivateKey.generate().private_bytes(
-        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.BestAvailableEncryption(b"pw")))
+    encrypted.write_bytes(
+        Ed25519PrivateKey.generate().private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.BestAvailableEncryption(b"pw")
+        )
+    )
     big = tmp_path / "big.pem"
     big.write_bytes(b"x" * 100_000)
 

@@ -68,9 +68,14 @@ def _tracked(points_K3: torch.Tensor, desc_KD: torch.Tensor, i: int):
     from aceslam.features.extractors import FrameFeatures
 
     return FrameFeatures(
-        index=i, timestamp=0.2 * i, descriptors_ND=torch.zeros(1, 8), points_cam_N3=torch.zeros(1, 3),
-        pixels_N2=np.zeros((1, 2), np.float32), colors_N3=np.zeros((1, 3), np.uint8),
-        track_descriptors_KD=desc_KD, track_points_K3=points_K3,
+        index=i,
+        timestamp=0.2 * i,
+        descriptors_ND=torch.zeros(1, 8),
+        points_cam_N3=torch.zeros(1, 3),
+        pixels_N2=np.zeros((1, 2), np.float32),
+        colors_N3=np.zeros((1, 3), np.uint8),
+        track_descriptors_KD=desc_KD,
+        track_points_K3=points_K3,
     )
 
 

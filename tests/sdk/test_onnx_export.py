@@ -12,8 +12,8 @@ from aceslam.artifact import build_artifact, generate_keypair, load_private_key,
 from aceslam.cli.app import main
 from aceslam.config import FeatureConfig, HeadConfig
 from aceslam.features.extractors import build_extractor
-from aceslam.reloc.heads import build_head
 from aceslam.io.synthetic import SyntheticSequence, preset
+from aceslam.reloc.heads import build_head
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +28,9 @@ def exported(tmp_path_factory):
         head.logits.weight.normal_(0, 0.5)
     art = build_artifact(head, ex.extractor_id, ex.weights_sha256, 64, {"feature_scale": 0.5})
     save_map(out / "m.acemap", art, load_private_key(keys / "signing_key.pem"))
-    rc = main(["export-onnx", "--out", str(out / "models"), "--map", str(out / "m.acemap"),
-               "--trusted", str(keys / "signing_key.pub")])
+    rc = main(
+        ["export-onnx", "--out", str(out / "models"), "--map", str(out / "m.acemap"), "--trusted", str(keys / "signing_key.pub")]
+    )
     assert rc == 0
     return out / "models", ex, art
 
@@ -76,8 +77,17 @@ def test_export_refuses_untrusted_map(exported, tmp_path, capsys):
     models, _, _ = exported
     other = tmp_path / "other"
     generate_keypair(other)
-    rc = main(["export-onnx", "--out", str(tmp_path / "x"), "--map", str(models.parent / "m.acemap"),
-               "--trusted", str(other / "signing_key.pub")])
+    rc = main(
+        [
+            "export-onnx",
+            "--out",
+            str(tmp_path / "x"),
+            "--map",
+            str(models.parent / "m.acemap"),
+            "--trusted",
+            str(other / "signing_key.pub"),
+        ]
+    )
     assert rc == 2
     assert capsys.readouterr().err.startswith("error:")
     assert not (tmp_path / "x").exists()

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from aceslam.errors import InputError
-from aceslam.geometry import make_pose
 from aceslam.eval.outputs import choose_plot_axes, plot_trajectory_png, write_ply
+from aceslam.geometry import make_pose
 from aceslam.io.trajectory import Trajectory
 
 
@@ -32,8 +32,12 @@ def test_ply_header_count_and_readback(tmp_path: Path) -> None:
     assert header[0] == "ply" and header[1] == "format binary_little_endian 1.0"
     assert "element vertex 123" in header
     assert [h for h in header if h.startswith("property")] == [
-        "property float x", "property float y", "property float z",
-        "property uchar red", "property uchar green", "property uchar blue",
+        "property float x",
+        "property float y",
+        "property float z",
+        "property uchar red",
+        "property uchar green",
+        "property uchar blue",
     ]
     assert len(v) == 123
     np.testing.assert_allclose(np.stack([v["x"], v["y"], v["z"]], 1), pts, rtol=1e-6, atol=1e-6)

@@ -98,6 +98,7 @@ def test_tight_refinement_ignores_near_misses_of_moving_content():
 
 def test_negative_refine_iterations_is_a_config_error():
     import pytest
+
     from aceslam.errors import ConfigError
 
     with pytest.raises(ConfigError):
@@ -159,6 +160,7 @@ def test_inflated_depth_noise_resists_a_fixed_depth_error_pattern():
     assert errs[30.0] < 0.5 * errs[1.0], errs
 
     import pytest
+
     from aceslam.errors import ConfigError
 
     with pytest.raises(ConfigError):

@@ -5,8 +5,8 @@ import pytest
 
 from aceslam.config import SlamConfig
 from aceslam.eval.ate import ate_rmse
-from aceslam.slam.runner import run_slam
 from aceslam.io.synthetic import SyntheticSequence, preset
+from aceslam.slam.runner import run_slam
 
 pytestmark = pytest.mark.slow
 

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+
 from aceslam.config import SlamConfig
 from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.ransac import RelocResult
@@ -73,8 +74,8 @@ def test_a_prepared_window_is_applied_without_relocalizing_again():
 
 @pytest.mark.parametrize("async_window", [False, True])
 def test_realtime_run_with_and_without_window_preparation(async_window):
-    from aceslam.slam.runner import run_slam
     from aceslam.io.synthetic import SyntheticSequence, preset
+    from aceslam.slam.runner import run_slam
 
     seq = SyntheticSequence(preset("tiny"))  # 30 frames at 30 Hz: one second of wall clock
     cfg = SlamConfig(mode="realtime", realtime_async_window=async_window)
@@ -205,7 +206,9 @@ def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
             mapping={"bootstrap_steps": 1},
         )
         system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
-        system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64)
+        system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(
+            True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64
+        )
 
         def half_moving(frame, posed):  # frames 2-9: half of the features on moving content
             if posed and 2 <= frame.features.index <= 9:
@@ -236,7 +239,9 @@ def test_a_view_filled_with_moving_content_waits_only_when_the_camera_was_slow()
         system = AceSlam(cfg, descriptor_dim=8, device=torch.device("cpu"))
         step = np.eye(4)
         step[0, 3] = step_m  # per 0.2 s frame
-        system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64)
+        system.tracker.relocalize = lambda feats, prior=None, **kw: RelocResult(
+            True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64
+        )
 
         def half_moving(frame, posed):  # frames first..last: half of the features on moving content
             if posed and first <= frame.features.index <= last:

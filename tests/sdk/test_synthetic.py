@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from aceslam.io.camera import RGBDFrame
 from aceslam.errors import ConfigError, InputError
 from aceslam.geometry import rotation_angle_deg
+from aceslam.io.camera import RGBDFrame
 from aceslam.io.synthetic import CLEARANCE_M, SyntheticConfig, SyntheticSequence, preset
 
 TRAJS = ("orbit", "sweep", "random")
@@ -20,8 +20,7 @@ def tiny(**kw) -> SyntheticSequence:
 
 def small_dynamic(moving: bool) -> SyntheticSequence:
     """The full 10 s dynamic preset at 80×60 with coarse textures (fast to render)."""
-    return SyntheticSequence(preset("dynamic", moving_object=moving, width=80, height=60, fx=65.625,
-                                    fy=65.625, texel_m=0.02))
+    return SyntheticSequence(preset("dynamic", moving_object=moving, width=80, height=60, fx=65.625, fy=65.625, texel_m=0.02))
 
 
 def unproject_world(seq: SyntheticSequence, i: int, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -86,8 +85,9 @@ def test_depth_reprojects_consistently_between_frames(traj):
     uj, vj = (pj[:, 0] / pj[:, 2] * K.fx + K.cx), (pj[:, 1] / pj[:, 2] * K.fy + K.cy)
     inv = (1.0 / dj).astype(np.float32)  # inverse depth is affine in the image on a plane
     edge = (cv2.dilate(inv, np.ones((3, 3))) - cv2.erode(inv, np.ones((3, 3)))) > 0.05 * inv
-    at = lambda img, mode: cv2.remap(img, uj.astype(np.float32)[:, None], vj.astype(np.float32)[:, None],
-                                     mode, borderValue=0)[:, 0]
+    at = lambda img, mode: cv2.remap(img, uj.astype(np.float32)[:, None], vj.astype(np.float32)[:, None], mode, borderValue=0)[
+        :, 0
+    ]
     inside = (pj[:, 2] > 0) & (uj > 0) & (uj < K.width - 1) & (vj > 0) & (vj < K.height - 1)
     ok = inside & (at(edge.astype(np.float32), cv2.INTER_NEAREST) == 0)
     assert ok.sum() > 0.2 * K.width * K.height
@@ -108,7 +108,7 @@ def test_ground_truth_is_smooth_realistic_and_valid(traj):
     rate = np.array([rotation_angle_deg(R[k].T @ R[k + 1]) for k in range(len(R) - 1)]) * fps
     assert speed.max() < 1.0 and rate.max() < 90  # handheld, m/s and deg/s
     if traj == "sweep":
-        assert speed.mean() < 0.15 and 30 < rate.max()
+        assert speed.mean() < 0.15 and rate.max() > 30
     else:
         assert (0.1 if traj == "random" else 0.25) < speed.mean() < 0.5
     accel = np.linalg.norm(np.diff(T[:, :3, 3], 2, axis=0), axis=1) * fps**2
@@ -171,8 +171,14 @@ def test_demo_preset_full_resolution():
 
 
 def test_config_validation_and_presets():
-    for bad in ({"trajectory": "spiral"}, {"num_frames": 0}, {"seed": -1}, {"room_size_m": (1.0, 3.0, 4.0)},
-                {"jpeg_quality": 101}, {"fx": 0.0}):
+    for bad in (
+        {"trajectory": "spiral"},
+        {"num_frames": 0},
+        {"seed": -1},
+        {"room_size_m": (1.0, 3.0, 4.0)},
+        {"jpeg_quality": 101},
+        {"fx": 0.0},
+    ):
         with pytest.raises(ConfigError):
             SyntheticConfig(**bad)
     with pytest.raises(ConfigError):

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.errors import InputError, SequenceError
 from aceslam.geometry import make_pose
+from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory
 from aceslam.io.tum import TumSequence, read_camera_txt, standard_tum_intrinsics, write_tum_sequence

@@ -4,12 +4,12 @@ once per session), and an app with three API keys (two tenants)."""
 from __future__ import annotations
 
 import pytest
-from server_helpers import EveryOther, Env, Signer, TrainedMap, _signer, make_env
 
 from aceslam.artifact import build_artifact, serialize
 from aceslam.config import SlamConfig
-from aceslam.slam.runner import run_slam
 from aceslam.io.synthetic import SyntheticSequence, preset
+from aceslam.slam.runner import run_slam
+from server_helpers import Env, EveryOther, Signer, TrainedMap, _signer, make_env
 
 
 @pytest.fixture(scope="session")

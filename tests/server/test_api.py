@@ -9,7 +9,6 @@ import pytest
 
 from aceslam.artifact import MAGIC
 from aceslam_client.protocol import LocalizeResponse, MapInfo, Problem, encode_rgb_query, encode_rgbd_query
-
 from server_helpers import random_query_arrays, tiny_map
 
 OCTET = {"Content-Type": "application/octet-stream"}
@@ -67,7 +66,12 @@ def test_upload_list_get_delete(env, tiny):
 
 def test_auth_401_403_404(env, tiny):
     map_id = _map_id(env, tiny)
-    for headers in ({}, {"Authorization": "Bearer nope"}, {"Authorization": "Basic abc"}, {"Authorization": "Bearer " + "x" * 5000}):
+    for headers in (
+        {},
+        {"Authorization": "Bearer nope"},
+        {"Authorization": "Basic abc"},
+        {"Authorization": "Bearer " + "x" * 5000},
+    ):
         p = _problem(env.client.get("/v1/maps", headers=headers), 401, "unauthorized")
         assert p.detail
     _problem(env.client.post("/v1/maps", content=tiny, headers=OCTET), 401, "unauthorized")
@@ -124,7 +128,11 @@ def test_oversized_bodies_are_refused_while_streaming(env_factory):
 
 def test_default_limits_upload_32mb_query_4mb(env):
     assert env.settings.max_upload_bytes == 32 * 1024 * 1024 and env.settings.max_query_bytes == 4 * 1024 * 1024
-    _problem(env.client.post("/v1/maps", content=b"\0" * (32 * 1024 * 1024 + 1), headers={**env.h(), **OCTET}), 413, "payload_too_large")
+    _problem(
+        env.client.post("/v1/maps", content=b"\0" * (32 * 1024 * 1024 + 1), headers={**env.h(), **OCTET}),
+        413,
+        "payload_too_large",
+    )
 
 
 def test_bad_localize_payloads(env, tiny):

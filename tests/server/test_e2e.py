@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from aceslam_client.protocol import LocalizeResponse, encode_rgbd_query
-
 from server_helpers import random_query_arrays, server_cli, start_server, tiny_map
 
 OCTET = {"Content-Type": "application/octet-stream"}
@@ -26,7 +25,9 @@ OCTET = {"Content-Type": "application/octet-stream"}
 def _setup_data_dir(data_dir: Path, signer) -> str:
     """Trust the signer and create a key with the CLI (as an operator would); returns the key."""
     server_cli("trust", "add", str(signer.pub_path), "--data-dir", str(data_dir))
-    out = server_cli("keys", "create", "--tenant", "acme", "--scopes", "maps:write,maps:read,localize", "--data-dir", str(data_dir))
+    out = server_cli(
+        "keys", "create", "--tenant", "acme", "--scopes", "maps:write,maps:read,localize", "--data-dir", str(data_dir)
+    )
     key = out.stdout.strip()
     assert key.startswith("ak_") and key not in (data_dir / "registry.sqlite3").read_bytes().decode("latin-1")
     return key
@@ -86,10 +87,15 @@ def test_query_payloads_never_reach_the_disk_or_the_log(live):
     pts = rng.uniform(0.5, 3.0, (512, 3)).astype(np.float32)
     with httpx.Client(base_url=server.url, headers=headers, timeout=30) as c:
         for k in range(20):
-            r = c.post(f"/v1/maps/{map_id}/localize", content=encode_rgbd_query(np.roll(desc, k, 0), np.roll(pts, k, 0)), headers=OCTET)
+            r = c.post(
+                f"/v1/maps/{map_id}/localize", content=encode_rgbd_query(np.roll(desc, k, 0), np.roll(pts, k, 0)), headers=OCTET
+            )
             assert r.status_code == 200
         # a rejected query must not be logged either
-        assert c.post("/v1/maps/" + map_id + "/localize", content=encode_rgbd_query(desc[:, :32], pts), headers=OCTET).status_code == 422
+        assert (
+            c.post("/v1/maps/" + map_id + "/localize", content=encode_rgbd_query(desc[:, :32], pts), headers=OCTET).status_code
+            == 422
+        )
     time.sleep(0.5)  # let the server flush its log and the SQLite WAL
     needles = [desc[0].tobytes(), desc[1].astype(np.float32).tobytes(), pts[:4].tobytes(), desc[:, :32][0].tobytes()]
     needles += [n.hex().encode() for n in needles[:2]]
@@ -109,8 +115,10 @@ def test_upload_stream_is_cut_at_the_limit(live):
     response = b""
     with socket.create_connection((host, int(port)), timeout=30) as s:
         s.sendall(
-            (f"POST /v1/maps HTTP/1.1\r\nHost: {host}\r\nAuthorization: {headers['Authorization']}\r\n"
-             "Content-Type: application/octet-stream\r\nTransfer-Encoding: chunked\r\n\r\n").encode()
+            (
+                f"POST /v1/maps HTTP/1.1\r\nHost: {host}\r\nAuthorization: {headers['Authorization']}\r\n"
+                "Content-Type: application/octet-stream\r\nTransfer-Encoding: chunked\r\n\r\n"
+            ).encode()
         )
         try:
             while sent < 256 << 20:
@@ -140,15 +148,19 @@ def test_kill_9_during_upload_leaves_no_half_map(tmp_path, signer):
     headers = {"Authorization": f"Bearer {key}"}
     server = start_server(data_dir, tmp_path / "server.log")
     try:
-        first = httpx.post(server.url + "/v1/maps", content=tiny_map(signer.private_key, seed=5), headers={**headers, **OCTET}, timeout=30)
+        first = httpx.post(
+            server.url + "/v1/maps", content=tiny_map(signer.private_key, seed=5), headers={**headers, **OCTET}, timeout=30
+        )
         assert first.status_code == 201
         big = tiny_map(signer.private_key, seed=6)
         declared = 24 << 20  # within the 32 MB limit; only part of it is ever sent
         host, port = server.url.removeprefix("http://").split(":")
         with socket.create_connection((host, int(port)), timeout=30) as s:
             s.sendall(
-                (f"POST /v1/maps HTTP/1.1\r\nHost: {host}\r\nAuthorization: {headers['Authorization']}\r\n"
-                 f"Content-Type: application/octet-stream\r\nContent-Length: {declared}\r\n\r\n").encode()
+                (
+                    f"POST /v1/maps HTTP/1.1\r\nHost: {host}\r\nAuthorization: {headers['Authorization']}\r\n"
+                    f"Content-Type: application/octet-stream\r\nContent-Length: {declared}\r\n\r\n"
+                ).encode()
             )
             s.sendall(big)
             for _ in range(8):  # a slow client: 8 MB over ~0.8 s
@@ -163,7 +175,9 @@ def test_kill_9_during_upload_leaves_no_half_map(tmp_path, signer):
         with httpx.Client(base_url=server.url, headers=headers, timeout=30) as c:
             maps = c.get("/v1/maps").json()
             assert [m["map_id"] for m in maps["maps"]] == [first.json()["map_id"]] and maps["total"] == 1
-            r = c.post(f"/v1/maps/{first.json()['map_id']}/localize", content=encode_rgbd_query(*random_query_arrays(256)), headers=OCTET)
+            r = c.post(
+                f"/v1/maps/{first.json()['map_id']}/localize", content=encode_rgbd_query(*random_query_arrays(256)), headers=OCTET
+            )
             assert r.status_code == 200, r.text
     finally:
         server.stop()

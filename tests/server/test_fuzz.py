@@ -12,10 +12,10 @@ from pathlib import Path
 import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
-from server_helpers import Signer, make_env, random_query_arrays, tiny_map
 
 from aceslam.artifact.keys import generate_keypair, load_private_key
 from aceslam_client.protocol import encode_rgbd_query
+from server_helpers import Signer, make_env, random_query_arrays, tiny_map
 
 _TMP = tempfile.TemporaryDirectory(prefix="aceslam-fuzz-")
 _priv, _pub = generate_keypair(Path(_TMP.name) / "keys")

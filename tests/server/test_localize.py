@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from aceslam.eval.ate import pose_aligned_errors, recall
 from aceslam.artifact.maps import SceneMap, pose_errors
-from aceslam.reloc.query import features_to_query, frame_to_query
+from aceslam.eval.ate import pose_aligned_errors, recall
 from aceslam.io.trajectory import Trajectory
+from aceslam.reloc.query import features_to_query, frame_to_query
 from aceslam_client.protocol import LocalizeResponse
 
 OCTET = {"Content-Type": "application/octet-stream"}

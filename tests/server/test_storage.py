@@ -12,7 +12,6 @@ import pytest
 
 from aceslam_server.auth import create_key, hash_key, parse_scopes
 from aceslam_server.storage import Storage
-
 from server_helpers import tiny_map
 
 
@@ -75,9 +74,13 @@ def test_keys_are_stored_hashed_with_scopes(tmp_path):
 def test_cli_keys_and_trust(tmp_path, signer):
     exe = [sys.executable, "-m", "aceslam_server.cli"]
     d = str(tmp_path / "d")
-    out = subprocess.run(exe + ["keys", "create", "--tenant", "acme", "--scopes", "maps:read", "--data-dir", d], capture_output=True, text=True)
+    out = subprocess.run(
+        exe + ["keys", "create", "--tenant", "acme", "--scopes", "maps:read", "--data-dir", d], capture_output=True, text=True
+    )
     assert out.returncode == 0 and out.stdout.strip().startswith("ak_") and "shown once" in out.stderr
-    bad = subprocess.run(exe + ["keys", "create", "--tenant", "acme", "--scopes", "root", "--data-dir", d], capture_output=True, text=True)
+    bad = subprocess.run(
+        exe + ["keys", "create", "--tenant", "acme", "--scopes", "root", "--data-dir", d], capture_output=True, text=True
+    )
     assert bad.returncode == 2 and bad.stderr.startswith("error:") and "Traceback" not in bad.stderr
     ok = subprocess.run(exe + ["trust", "add", str(signer.pub_path), "--data-dir", d], capture_output=True, text=True)
     assert ok.returncode == 0 and len(list((tmp_path / "d" / "trusted").glob("*.pub"))) == 1
@@ -90,6 +93,22 @@ def test_cli_keys_and_trust(tmp_path, signer):
 @pytest.mark.parametrize("name, value", [("ACESLAM_RANSAC_REFINE_ITERATIONS", "0"), ("ACESLAM_RANSAC_THRESHOLD_M", "abc")])
 def test_cli_bad_setting_is_a_one_line_error(tmp_path, name, value):
     env = {**os.environ, name: value}
-    out = subprocess.run([sys.executable, "-m", "aceslam_server.cli", "keys", "create", "--tenant", "a", "--scopes", "maps:read",
-                          "--data-dir", str(tmp_path)], capture_output=True, text=True, env=env)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "aceslam_server.cli",
+            "keys",
+            "create",
+            "--tenant",
+            "a",
+            "--scopes",
+            "maps:read",
+            "--data-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert out.returncode == 2 and out.stderr.startswith(f"error: invalid setting {name}") and "Traceback" not in out.stderr

@@ -81,7 +81,7 @@ def test_rgb_camera_block_errors():
     desc, _ = _arrays(3, 4)
     kps = np.ones((3, 2), np.float32)
     good = encode_rgb_query(desc, kps, 500, 500, 320, 240)
-    assert _code(good[:16 + 10]) == "truncated"
+    assert _code(good[: 16 + 10]) == "truncated"
     bad_count = good[:32] + struct.pack("<I", 3) + good[36:]
     assert _code(bad_count) == "bad_intrinsics"
     neg_f = good[:16] + struct.pack("<f", -1.0) + good[20:]
@@ -131,13 +131,15 @@ _VALID_RGB = encode_rgb_query(_arrays(3, 4)[0], np.ones((3, 2), np.float32), 500
 
 
 @settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
-@given(st.one_of(
-    st.binary(max_size=256),
-    st.binary(max_size=64).map(lambda b: b"ACEQ" + b),
-    st.tuples(st.sampled_from([_VALID, _VALID_RGB]), st.integers(0, 200), st.integers(0, 255), st.integers(0, 200)).map(
-        lambda t: t[0][: t[1] % len(t[0])] + bytes([t[2]]) + t[0][t[1] % len(t[0]) + 1 :][: t[3] + len(t[0])]
-    ),
-))
+@given(
+    st.one_of(
+        st.binary(max_size=256),
+        st.binary(max_size=64).map(lambda b: b"ACEQ" + b),
+        st.tuples(st.sampled_from([_VALID, _VALID_RGB]), st.integers(0, 200), st.integers(0, 255), st.integers(0, 200)).map(
+            lambda t: t[0][: t[1] % len(t[0])] + bytes([t[2]]) + t[0][t[1] % len(t[0]) + 1 :][: t[3] + len(t[0])]
+        ),
+    )
+)
 def test_fuzzed_decoder_raises_only_wire_errors(data):
     try:
         q = decode_query(data)

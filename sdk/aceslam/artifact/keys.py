@@ -19,8 +19,8 @@ from pathlib import Path
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
-from aceslam.fileio import atomic_write_bytes, read_bounded
 from aceslam.errors import KeyFileError
+from aceslam.fileio import atomic_write_bytes, read_bounded
 
 PRIVATE_KEY_NAME = "signing_key.pem"
 PUBLIC_KEY_NAME = "signing_key.pub"
@@ -38,9 +38,7 @@ def key_id(public_key: Ed25519PublicKey | Ed25519PrivateKey) -> str:
 
 
 def private_key_pem(private_key: Ed25519PrivateKey) -> bytes:
-    return private_key.private_bytes(
-        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
-    )
+    return private_key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption())
 
 
 def public_key_pem(public_key: Ed25519PublicKey | Ed25519PrivateKey) -> bytes:
@@ -169,4 +167,3 @@ def default_user_key() -> tuple[Ed25519PrivateKey, Path, bool]:
         except OSError as e:
             raise KeyFileError(f"cannot write public key {pub_path}: {e.strerror or e}") from None
     return key, priv_path, created
-

@@ -7,8 +7,8 @@ from scratch (features + RANSAC, no prior) and returns a typed :class:`RelocResu
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import torch
@@ -97,9 +97,7 @@ class SceneMap:
         from aceslam.errors import InputError
 
         if descriptors_ND.ndim != 2 or descriptors_ND.shape[1] != self.artifact.descriptor_dim:
-            raise InputError(
-                f"descriptors must be N x {self.artifact.descriptor_dim}, got {tuple(descriptors_ND.shape)}"
-            )
+            raise InputError(f"descriptors must be N x {self.artifact.descriptor_dim}, got {tuple(descriptors_ND.shape)}")
         if points_cam_N3.shape != (descriptors_ND.shape[0], 3):
             raise InputError(f"points must be N x 3 matching the descriptors, got {tuple(points_cam_N3.shape)}")
         if not (torch.isfinite(descriptors_ND).all() and torch.isfinite(points_cam_N3).all()):

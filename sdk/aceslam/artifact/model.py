@@ -12,7 +12,7 @@ import math
 import uuid
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -23,6 +23,7 @@ from aceslam.artifact.format import DERIVED_BUFFERS, FORMAT_VERSION, HEX64, MAX_
 from aceslam.config import HeadConfig
 from aceslam.errors import ArtifactNonFiniteError, ExtractorMismatchError, InputError
 from aceslam.reloc.heads import SceneHead, build_head
+
 
 @dataclass(frozen=True)
 class ExtractorIdentity:
@@ -122,9 +123,8 @@ def fresh_head(descriptor_dim: int, config: HeadConfig, device: str | torch.devi
         return build_head(descriptor_dim, config)
 
 
-
 def _now_utc() -> str:
-    return datetime.now(timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+    return datetime.now(UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z")
 
 
 def _number(value: Any, what: str) -> int | float:

@@ -14,7 +14,16 @@ from pathlib import Path
 import torch
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-from aceslam.artifact.format import MAGIC, MAX_FILE_BYTES, MAX_HEADER_BYTES, MAX_TENSORS, MAX_TRAILER_BYTES, U32, U64, canonical_json
+from aceslam.artifact.format import (
+    MAGIC,
+    MAX_FILE_BYTES,
+    MAX_HEADER_BYTES,
+    MAX_TENSORS,
+    MAX_TRAILER_BYTES,
+    U32,
+    U64,
+    canonical_json,
+)
 from aceslam.artifact.keys import key_id
 from aceslam.artifact.model import MapArtifact
 from aceslam.artifact.read import parse_full, read_map_bytes

@@ -14,9 +14,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aceslam.fileio import atomic_write_bytes
 from aceslam.errors import InputError
 from aceslam.eval.ate import ate_rmse
+from aceslam.fileio import atomic_write_bytes
 from aceslam.io.trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
@@ -43,8 +43,7 @@ def ply_bytes(points_N3: np.ndarray, colors_N3_uint8: np.ndarray) -> bytes:
         raise InputError(f"colors must be uint8, got {cols.dtype}")
     if not np.all(np.isfinite(pts)):
         raise InputError("points contain NaN or inf")
-    vertex = np.empty(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    vertex = np.empty(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
     vertex["x"], vertex["y"], vertex["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
     vertex["red"], vertex["green"], vertex["blue"] = cols[:, 0], cols[:, 1], cols[:, 2]
     header = (
@@ -149,9 +148,7 @@ def _align_for_plot(estimate: Trajectory, reference: Trajectory | None) -> tuple
     return ate.aligned_estimate, f"estimate (SE(3)-aligned, ATE RMSE {ate.rmse_m * 100:.1f} cm)"
 
 
-def render_trajectory_plot(
-    estimate: Trajectory, reference: Trajectory | None = None, size_px: int = PLOT_SIZE_PX
-) -> np.ndarray:
+def render_trajectory_plot(estimate: Trajectory, reference: Trajectory | None = None, size_px: int = PLOT_SIZE_PX) -> np.ndarray:
     """Top-view plot as a ``(size_px, size_px, 3)`` uint8 **BGR** image.
 
     With a reference, the estimate is rigidly aligned to it (:func:`evaluation.ate_rmse`). The

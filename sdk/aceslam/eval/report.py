@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -15,9 +16,9 @@ from aceslam.errors import InputError
 from aceslam.eval.ate import ate_rmse
 from aceslam.eval.outputs import plot_trajectory_png, write_ply
 from aceslam.fileio import atomic_write_bytes
-from aceslam.slam.runner import SlamRun
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory, write_tum_trajectory
+from aceslam.slam.runner import SlamRun
 
 log = logging.getLogger(__name__)
 
@@ -40,15 +41,24 @@ class RunSummary:
 
         rows = [
             ("sequence", d["sequence"]),
-            ("mode / head / features", f"{d['config']['mode']} / {d['config']['head']['kind']} / {d['config']['features']['kind']}"),
+            (
+                "mode / head / features",
+                f"{d['config']['mode']} / {d['config']['head']['kind']} / {d['config']['features']['kind']}",
+            ),
             ("ATE RMSE, keyframes (m)", fmt(d["ate_rmse_m"], digits=4)),
             ("ATE RMSE, keyframes before finalizing (m)", fmt(d["ate_before_finalize_m"], digits=4)),
             ("ATE RMSE, online (m)", fmt(d["online_ate_rmse_m"], digits=4)),
-            ("frames processed", f"{d['frames_processed']} / {d['frames_total']} ({100 * d['frames_processed'] / max(1, d['frames_total']):.0f}%)"),
+            (
+                "frames processed",
+                f"{d['frames_processed']} / {d['frames_total']} ({100 * d['frames_processed'] / max(1, d['frames_total']):.0f}%)",
+            ),
             ("keyframes", str(d["keyframes"])),
             ("RT-factor", fmt(d["rt_factor"], digits=2)),
             ("equivalent FPS", fmt(d["fps_equivalent"], digits=1)),
-            ("ms features / reloc / map step", " / ".join(fmt(d["ms"].get(k), digits=1) for k in ("features", "relocalize", "map_step"))),
+            (
+                "ms features / reloc / map step",
+                " / ".join(fmt(d["ms"].get(k), digits=1) for k in ("features", "relocalize", "map_step")),
+            ),
             ("map size", f"{d['map_bytes'] / 1024:.0f} KB"),
             ("device", d["device"]),
         ]

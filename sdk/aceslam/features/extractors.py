@@ -18,19 +18,19 @@ import hashlib
 import importlib.resources
 import logging
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.config import FeatureConfig
 from aceslam.errors import ExtractorError, InputError
 from aceslam.geometry import cell_centres, unproject  # numpy, shared with the light client
+from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.timing import StageTimer
 
 log = logging.getLogger(__name__)

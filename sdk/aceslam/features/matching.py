@@ -24,4 +24,3 @@ def mutual_matches(desc_a_ND: torch.Tensor, desc_b_MD: torch.Tensor, min_similar
     ia = torch.arange(len(desc_a_ND), device=sim.device)
     keep = (best_a[best_b] == ia) & (sim[ia, best_b] >= min_similarity)
     return ia[keep], best_b[keep]
-

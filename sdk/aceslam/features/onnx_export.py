@@ -40,8 +40,7 @@ PREPROCESS = (
     "(round(W*scale), round(H*scale)), INTER_AREA); crop to multiples of 8; float32 / 255"
 )
 PIXEL_CONVENTION = (
-    "cell (i, j) of the (H/8, W/8) output is at resized pixel (8j+3.5, 8i+3.5); "
-    "original pixel = (p + 0.5) / scale - 0.5"
+    "cell (i, j) of the (H/8, W/8) output is at resized pixel (8j+3.5, 8i+3.5); original pixel = (p + 0.5) / scale - 0.5"
 )
 
 
@@ -93,9 +92,7 @@ def _onnx_bytes(module: torch.nn.Module, example: torch.Tensor, names: tuple[str
 def export_extractor_bytes(extractor: Extractor) -> bytes:
     """The ONNX model of a dense extractor's ``descriptor_map`` (see module docstring)."""
     if not isinstance(extractor, (XFeatDense, AceEncoder)):
-        raise ExtractorError(
-            f"ONNX export supports dense extractors (xfeat-dense, ace-encoder), not {extractor.extractor_id!r}"
-        )
+        raise ExtractorError(f"ONNX export supports dense extractors (xfeat-dense, ace-encoder), not {extractor.extractor_id!r}")
     module = _DescriptorMapModule(extractor).eval().cpu()
     example = torch.rand(1, 1, 240, 320)
     dynamic = {"gray": {2: "height", 3: "width"}, "descriptors": {2: "height_8", 3: "width_8"}}

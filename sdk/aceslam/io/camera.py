@@ -36,15 +36,13 @@ class Intrinsics:
 
     @property
     def K_33(self) -> np.ndarray:
-        return np.array(
-            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
-        )
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
     @property
     def has_distortion(self) -> bool:
         return any(abs(d) > 0.0 for d in self.dist)
 
-    def scaled(self, scale: float) -> "Intrinsics":
+    def scaled(self, scale: float) -> Intrinsics:
         """Intrinsics of the same camera at ``scale`` × the resolution (pixel-centre convention)."""
         return Intrinsics(
             width=int(round(self.width * scale)),

@@ -20,9 +20,7 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         if self.timestamps_F.ndim != 1 or self.world_from_cam_F44.shape != (len(self.timestamps_F), 4, 4):
-            raise InputError(
-                f"trajectory shapes mismatch: {self.timestamps_F.shape} vs {self.world_from_cam_F44.shape}"
-            )
+            raise InputError(f"trajectory shapes mismatch: {self.timestamps_F.shape} vs {self.world_from_cam_F44.shape}")
 
     def __len__(self) -> int:
         return len(self.timestamps_F)
@@ -108,9 +106,7 @@ def write_tum_trajectory(path: str | Path, traj: Trajectory) -> None:
     for t, T in zip(traj.timestamps_F, traj.world_from_cam_F44):
         q = matrix_to_quat_xyzw(T[:3, :3])
         p = T[:3, 3]
-        lines.append(
-            f"{t:.6f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {q[0]:.7f} {q[1]:.7f} {q[2]:.7f} {q[3]:.7f}"
-        )
+        lines.append(f"{t:.6f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {q[0]:.7f} {q[1]:.7f} {q[2]:.7f} {q[3]:.7f}")
     Path(path).write_text("\n".join(lines) + "\n")
 
 

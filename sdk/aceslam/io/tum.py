@@ -22,8 +22,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.errors import InputError, SequenceError
+from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory, associate, read_tum_trajectory, write_tum_trajectory
 
@@ -78,8 +78,7 @@ def read_camera_txt(path: Path) -> tuple[Intrinsics, float]:
     rows = [ln.split() for ln in lines if ln.strip() and not ln.strip().startswith("#")]
     if len(rows) != 1 or len(rows[0]) not in (7, 12):
         raise SequenceError(
-            f"{path}: expected one line of 7 or 12 numbers "
-            "(width height fx fy cx cy [k1 k2 p1 p2 k3] depth_scale)"
+            f"{path}: expected one line of 7 or 12 numbers (width height fx fy cx cy [k1 k2 p1 p2 k3] depth_scale)"
         )
     try:
         v = [float(x) for x in rows[0]]
@@ -132,8 +131,7 @@ class TumSequence(RGBDSequence):
         K = standard_tum_intrinsics(self.name)
         if K is None:
             raise SequenceError(
-                f"{cam} missing and folder name {self.name!r} names no TUM camera "
-                "(freiburg1/2/3 or fr1/2/3): add a camera.txt"
+                f"{cam} missing and folder name {self.name!r} names no TUM camera (freiburg1/2/3 or fr1/2/3): add a camera.txt"
             )
         logger.info("no camera.txt in %s: using standard TUM intrinsics %s", self.folder, K)
         return K, TUM_DEPTH_SCALE
@@ -154,12 +152,12 @@ class TumSequence(RGBDSequence):
         pairs = associate(t_rgb, t_depth, MAX_RGB_DEPTH_DT_S)
         if not pairs:
             raise SequenceError(
-                f"no depth: no image in {self.folder / 'rgb.txt'} has a depth.txt entry within "
-                f"{MAX_RGB_DEPTH_DT_S * 1000:.0f} ms"
+                f"no depth: no image in {self.folder / 'rgb.txt'} has a depth.txt entry within {MAX_RGB_DEPTH_DT_S * 1000:.0f} ms"
             )
         if len(pairs) < len(t_rgb):
-            logger.info("%s: %d of %d colour frames have no depth and are skipped",
-                        self.name, len(t_rgb) - len(pairs), len(t_rgb))
+            logger.info(
+                "%s: %d of %d colour frames have no depth and are skipped", self.name, len(t_rgb) - len(pairs), len(t_rgb)
+            )
         pairs.sort(key=lambda p: (t_rgb[p[0]], p[0]))
         if max_frames is not None:
             pairs = pairs[:max_frames]
@@ -210,10 +208,7 @@ class TumSequence(RGBDSequence):
             )
         K = self._intrinsics
         if rgb.shape[:2] != (K.height, K.width):
-            raise SequenceError(
-                f"{self._rgb_paths[i]} is {rgb.shape[1]}x{rgb.shape[0]} but the camera is "
-                f"{K.width}x{K.height}"
-            )
+            raise SequenceError(f"{self._rgb_paths[i]} is {rgb.shape[1]}x{rgb.shape[0]} but the camera is {K.width}x{K.height}")
         return RGBDFrame(index=i, timestamp=float(self._stamps[i]), rgb_HW3=rgb, depth_HW=depth)
 
     @staticmethod
@@ -256,9 +251,7 @@ def _write_image(path: Path, img: np.ndarray) -> None:
         raise SequenceError(f"cannot write image {path}")
 
 
-def write_tum_sequence(
-    seq: RGBDSequence, out_dir: str | Path, max_frames: int | None = None, jpeg: bool = False
-) -> Path:
+def write_tum_sequence(seq: RGBDSequence, out_dir: str | Path, max_frames: int | None = None, jpeg: bool = False) -> Path:
     """Write ``seq`` as a TUM-layout folder readable by :class:`TumSequence`; returns the folder.
 
     Colour goes to ``rgb/<t>.png`` (or ``.jpg`` when ``jpeg``), depth to ``depth/<t>.png`` (uint16,

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from aceslam_client.protocol.wire import MAX_FEATURES, encode_rgb_query, encode_rgbd_query
 
-from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.errors import InputError
 from aceslam.features.extractors import Extractor, FrameFeatures
+from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam_client.protocol.wire import MAX_FEATURES, encode_rgb_query, encode_rgbd_query
 
 
 def _subset(n: int, max_features: int, seed: int) -> np.ndarray | None:

@@ -80,7 +80,9 @@ def ransac_pose(
         priors = torch.as_tensor(prior_world_from_cam, dtype=points_cam_N3.dtype, device=dev).reshape(-1, 4, 4)
     if priors is not None and config.prior_accept_ratio > 0:
         prior = priors[0]
-        result, ratio_all = _refined(prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config, n)
+        result, ratio_all = _refined(
+            prior, _inliers(prior, points_cam_N3, points_world_N3, thr2), points_cam_N3, points_world_N3, config, n
+        )
         # with matches, all correspondences judge the prior (λ of a young map is low everywhere)
         if (ratio_all if n_extra else result.inlier_ratio) >= config.prior_accept_ratio:
             return result
@@ -91,7 +93,7 @@ def ransac_pose(
         T = torch.cat([T, priors])
     # residuals of every point under every hypothesis: (H, N)
     pred = torch.einsum("hij,nj->hni", T[:, :3, :3], points_cam_N3) + T[:, None, :3, 3]
-    inl = ((pred - points_world_N3[None]).square().sum(-1) < thr2)
+    inl = (pred - points_world_N3[None]).square().sum(-1) < thr2
     best = int(torch.argmax(inl.sum(1)))
     return _refined(T[best], inl[best], points_cam_N3, points_world_N3, config, n)[0]
 
@@ -130,11 +132,7 @@ def _refined(
     ratio = count / max(n_map, 1)
     pose_np = pose.double().cpu().numpy()
     # success on all correspondences: the extra ones may carry a frame the map cannot yet explain
-    ok = (
-        count_all >= config.min_inliers
-        and count_all / total >= config.min_inlier_ratio
-        and bool(np.isfinite(pose_np).all())
-    )
+    ok = count_all >= config.min_inliers and count_all / total >= config.min_inlier_ratio and bool(np.isfinite(pose_np).all())
     return RelocResult(ok, pose_np, ratio, count, n_map), count_all / total
 
 
@@ -147,7 +145,9 @@ def _inflated(w_N: torch.Tensor, inflation: float) -> torch.Tensor:
     return (1.0 / (1.0 + inflation * (1.0 / w_N - 1.0))).clamp_min(1e-3)
 
 
-def _ray_weights(pose: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, mask: torch.Tensor, n_map: int) -> torch.Tensor:
+def _ray_weights(
+    pose: torch.Tensor, cam_N3: torch.Tensor, world_N3: torch.Tensor, mask: torch.Tensor, n_map: int
+) -> torch.Tensor:
     """(N,) weight of each residual along its viewing ray relative to across it, from a noise
     model fitted to this frame's inliers: ``σ_along² = σ_across² + k² d⁴`` (depth noise grows with
     the square of the distance ``d``), weight ``σ_across² / σ_along²`` in [0.02, 1].

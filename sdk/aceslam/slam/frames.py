@@ -25,10 +25,10 @@ class Keyframe:
     inlier_ratio: float
     # the keyframe that was newest when this frame came in, and the tracking-keypoint matches to it
     # (indices here, indices there; computed once: descriptors never change)
-    ref: "Keyframe | None" = None
+    ref: Keyframe | None = None
     ref_matches: tuple[torch.Tensor, torch.Tensor] | None = None
     # an older keyframe that checks the matches to ``ref`` (moving content disagrees), and the matches to it
-    check: "Keyframe | None" = None
+    check: Keyframe | None = None
     check_matches: tuple[torch.Tensor, torch.Tensor] | None = None
     # moving content (see :mod:`aceslam.slam.moving`): tracking keypoints on it (K,), and the dense
     # features that are static (N,) (None: all), which alone are scored and train the map

@@ -12,8 +12,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Callable, Iterable
 
 from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.ransac import RelocResult

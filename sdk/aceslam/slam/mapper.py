@@ -9,7 +9,7 @@ features with poses fixed and take ``N_B`` minibatch steps. The cost per cycle i
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch

@@ -112,8 +112,13 @@ class MovingContent:
             moving = inherited_flags(frame.ref.moved_K, len(a.track_points_K3), ia, ib)
             if posed:
                 frame.moved_K = moved_keypoints(
-                    a.track_points_K3, frame.world_from_cam, ref.track_points_K3,
-                    frame.ref.world_from_cam, ia, ib, mcfg.threshold_m,
+                    a.track_points_K3,
+                    frame.world_from_cam,
+                    ref.track_points_K3,
+                    frame.ref.world_from_cam,
+                    ia,
+                    ib,
+                    mcfg.threshold_m,
                 )
                 moving = moving | frame.moved_K
             matched = torch.zeros_like(moving)

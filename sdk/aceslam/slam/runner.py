@@ -15,9 +15,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -26,14 +26,14 @@ from aceslam.config import SlamConfig
 from aceslam.device import resolve_device
 from aceslam.errors import SequenceError
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
-from aceslam.reloc.ransac import RelocResult
 from aceslam.io.sequence import RGBDSequence
+from aceslam.io.trajectory import Trajectory, poses_from_list
+from aceslam.reloc.ransac import RelocResult
 from aceslam.slam.frames import FrameResult, Keyframe, keyframe_trajectory
 from aceslam.slam.loop import Mailbox, SlamLoop
 from aceslam.slam.mapper import StepsFn
 from aceslam.slam.system import AceSlam, PoseSource
 from aceslam.timing import StageTimer
-from aceslam.io.trajectory import Trajectory, poses_from_list
 
 __all__ = ["SlamRun", "keyframe_trajectory", "run_slam"]
 
@@ -143,7 +143,11 @@ def run_slam(
         timer=timer,
         skipped_in_mailbox=replaced,
         # while frames came in; finalize's steps on top
-        extra={"map_steps": done.stream_steps, "samples": done.stream_samples, "final_steps": system.map_steps_done - done.stream_steps},
+        extra={
+            "map_steps": done.stream_steps,
+            "samples": done.stream_samples,
+            "final_steps": system.map_steps_done - done.stream_steps,
+        },
         final_before_finalize=done.before_finalize,
         finalize_s=done.finalize_s,
     )
@@ -156,9 +160,7 @@ def _extract(sequence: RGBDSequence, extractor: Extractor, i: int, timer: StageT
         return extractor.extract(frame, sequence.intrinsics)
 
 
-def _run_offline(
-    sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None
-) -> tuple[float, int]:
+def _run_offline(sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None) -> tuple[float, int]:
     def frames() -> Iterator[FrameFeatures]:
         for i in range(len(sequence)):
             if i and progress:
@@ -172,9 +174,7 @@ def _run_offline(
     return time.perf_counter() - t0, 0
 
 
-def _run_realtime(
-    sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None
-) -> tuple[float, int]:
+def _run_realtime(sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None) -> tuple[float, int]:
     """The camera and extraction thread feeds the loop's mailbox at the frames' timestamps."""
     system, timer = loop.system, loop.timer
     stamps = np.asarray(sequence.timestamps_F, dtype=np.float64)

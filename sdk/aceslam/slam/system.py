@@ -114,7 +114,9 @@ class AceSlam:
             frame.world_from_cam = self.poses.pose(feats, frame.world_from_cam)
         if decision.keyframe:
             self.keyframes.append(frame)
-        return FrameResult(feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, decision.keyframe, share)
+        return FrameResult(
+            feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, decision.keyframe, share
+        )
 
     def _bootstrap(self, feats: FrameFeatures) -> FrameResult:
         """The first frame defines the world frame; the map is fitted to it before tracking."""
@@ -147,10 +149,7 @@ class AceSlam:
 
     def final_keyframe_results(self) -> list[tuple[Keyframe, RelocResult]]:
         """Every keyframe relocalized against the final map (the paper's evaluated trajectory)."""
-        return [
-            (kf, self.tracker.relocalize(kf.features, kf.world_from_cam, frame=kf, matches=False))
-            for kf in self.keyframes
-        ]
+        return [(kf, self.tracker.relocalize(kf.features, kf.world_from_cam, frame=kf, matches=False)) for kf in self.keyframes]
 
     def inlier_points(self, kf: Keyframe, world_from_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points ``(M, 3)`` the map predicts for a keyframe's static inlier features, and their colours ``(M, 3)`` uint8."""

@@ -55,7 +55,11 @@ class Tracker:
         return ransac_pose(pts, world, cfg, generator, prior_world_from_cam, extra_cam, extra_world)
 
     def inlier_ratio_at(
-        self, feats: FrameFeatures, world_from_cam: np.ndarray, generator: torch.Generator | None = None, frame: Keyframe | None = None
+        self,
+        feats: FrameFeatures,
+        world_from_cam: np.ndarray,
+        generator: torch.Generator | None = None,
+        frame: Keyframe | None = None,
     ) -> float:
         """λ of a frame at a fixed pose: the share of (up to ``anchor_ratio_points``) features whose
         map prediction lies within τ of their observed world point. For anchors, whose poses do

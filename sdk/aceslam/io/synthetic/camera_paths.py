@@ -46,8 +46,9 @@ def _sweep(rng, t: np.ndarray, room) -> tuple[np.ndarray, np.ndarray]:
     X, Y, Z = room
     p0 = np.array([rng.uniform(-0.15, 0.15) * X, 0.45 * Y, rng.uniform(-0.15, 0.15) * Z])
     pos = p0 + np.stack([_wave(rng, 0.05, 0.3)(t) for _ in range(3)], 1)
-    yaw, pitch, roll = (np.radians(A) * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi))
-                        for A, f in ((55, 0.13), (18, 0.25), (12, 0.3)))
+    yaw, pitch, roll = (
+        np.radians(A) * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi)) for A, f in ((55, 0.13), (18, 0.25), (12, 0.3))
+    )
     return pos, _look(_yaw_pitch(rng.uniform(0, 2 * np.pi) + yaw, pitch), roll)
 
 

@@ -49,13 +49,14 @@ class SyntheticConfig:
             (isinstance(self.seed, (int, np.integer)) and self.seed >= 0, "seed must be an int >= 0"),
             (self.num_frames >= 1 and self.fps > 0, "need num_frames >= 1 and fps > 0"),
             (min(self.width, self.height) >= 8 and min(self.fx, self.fy) > 0, "need width, height >= 8, fx, fy > 0"),
-            (len(room) == 3 and 2.5 <= min(room) and max(room) <= 20, "room_size_m needs 3 sizes in [2.5, 20] m"),
+            (len(room) == 3 and min(room) >= 2.5 and max(room) <= 20, "room_size_m needs 3 sizes in [2.5, 20] m"),
             (self.trajectory in TRAJECTORIES, f"trajectory must be one of {TRAJECTORIES}"),
-            (0 <= self.num_objects <= 50 and 0 < self.motion_scale <= 10, "need num_objects in [0, 50], "
-             "motion_scale in (0, 10]"),
+            (0 <= self.num_objects <= 50 and 0 < self.motion_scale <= 10, "need num_objects in [0, 50], motion_scale in (0, 10]"),
             (min(self.depth_noise_m, self.depth_max_m) >= 0, "depth_noise_m and depth_max_m must be >= 0"),
-            (0 <= self.jpeg_quality <= 100 and 0.001 <= self.texel_m <= 0.05, "need jpeg_quality in [0, 100], "
-             "texel_m in [0.001, 0.05] m"),
+            (
+                0 <= self.jpeg_quality <= 100 and 0.001 <= self.texel_m <= 0.05,
+                "need jpeg_quality in [0, 100], texel_m in [0.001, 0.05] m",
+            ),
         ]
         bad = [msg for ok, msg in checks if not ok]
         if bad:

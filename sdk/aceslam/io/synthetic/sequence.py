@@ -31,8 +31,8 @@ class SyntheticSequence(RGBDSequence):
     static and dynamic configs of one seed render the same images except where the person is.
     """
 
-    def __init__(self, config: SyntheticConfig = SyntheticConfig()) -> None:
-        self.config = cfg = config
+    def __init__(self, config: SyntheticConfig | None = None) -> None:
+        self.config = cfg = config if config is not None else SyntheticConfig()
         self.name = f"synthetic-{cfg.trajectory}{'-dyn' if cfg.moving_object else ''}-s{cfg.seed}"
         self._K = Intrinsics(cfg.width, cfg.height, cfg.fx, cfg.fy, (cfg.width - 1) / 2, (cfg.height - 1) / 2)
         self._t = np.arange(cfg.num_frames) / cfg.fps
@@ -95,8 +95,12 @@ class SyntheticSequence(RGBDSequence):
                 t0 = time.perf_counter()
                 person = box_faces(person_box(self._path, 0), False) if self._path else []
                 self._atlas = scene_atlas(self.config, self._faces, len(self.objects), person)
-                logger.debug("synthetic textures: %d faces, %.1f MB, %.2f s", len(self._faces) + len(person),
-                             self._atlas[0].nbytes / 1e6, time.perf_counter() - t0)
+                logger.debug(
+                    "synthetic textures: %d faces, %.1f MB, %.2f s",
+                    len(self._faces) + len(person),
+                    self._atlas[0].nbytes / 1e6,
+                    time.perf_counter() - t0,
+                )
             return self._atlas
 
     def _render(self, T: np.ndarray, mover: Box | None) -> tuple[np.ndarray, np.ndarray]:

@@ -51,7 +51,7 @@ def _text(rng, img: np.ndarray, x: int, y: int, size: int, thick: int, col) -> N
     (tw, th), base = cv2.getTextSize(text, font, scale, thick)
     mask = np.zeros((th + base + 2 * thick, tw + 2 * thick), np.uint8)
     cv2.putText(mask, text, (thick, th + thick), font, scale, 255, thick, cv2.LINE_AA)
-    roi = img[y:y + mask.shape[0], x:x + mask.shape[1]]
+    roi = img[y : y + mask.shape[0], x : x + mask.shape[1]]
     a = mask[: roi.shape[0], : roi.shape[1], None].astype(np.float32) / 255
     roi[:] = roi * (1 - a) + a * np.float32(col)
 
@@ -66,7 +66,7 @@ def _decorate(rng, img: np.ndarray, s: float, n: int) -> None:
         if kind == 0:
             ph, pw = min(px(rng.uniform(0.1, 0.9)), h - 1), min(px(rng.uniform(0.1, 0.9)), w - 1)
             y, x = min(y, h - ph), min(x, w - pw)
-            img[y:y + ph, x:x + pw] = _pattern(rng, ph, pw, s)
+            img[y : y + ph, x : x + pw] = _pattern(rng, ph, pw, s)
             cv2.rectangle(img, (x, y), (x + pw - 1, y + ph - 1), col, px(rng.uniform(0.005, 0.03)))
         elif kind == 1:
             axes = (px(rng.uniform(0.02, 0.3)), px(rng.uniform(0.02, 0.3)))
@@ -87,8 +87,8 @@ def _planks(rng, img: np.ndarray, s: float) -> None:
         ph = max(2, int(rng.uniform(0.1, 0.22) / s))
         ends = (np.cumsum(rng.uniform(0.4, 1.6, int(w * s / 0.4) + 2)) / s).astype(int) - int(rng.integers(int(0.8 / s)))
         tint = rng.uniform(0.7, 1.2, (len(ends) + 1, 3)).astype(np.float32)
-        img[y:y + ph] *= tint[np.searchsorted(ends, np.arange(w))][None]
-        img[y:y + ph, np.clip(ends, 0, w - 1)] *= 0.5
+        img[y : y + ph] *= tint[np.searchsorted(ends, np.arange(w))][None]
+        img[y : y + ph, np.clip(ends, 0, w - 1)] *= 0.5
         img[y] *= 0.5
         y += ph
     grain = rng.random((max(2, int(h * s / 0.01)), max(2, int(w * s / 0.3))), dtype=np.float32)
@@ -109,7 +109,7 @@ def _surface_texture(rng, face: tuple, s: float, kind: str) -> np.ndarray:
     _decorate(rng, img, s, max(1, int(rng.poisson(density * face[4] * face[5]))))
     if kind == "person" and abs(face[3][1]) < 0.5:  # face/skin band on top, dark trousers below
         img[: int(0.25 / s)] = 0.6 * img[: int(0.25 / s)] + np.array([0.34, 0.26, 0.2], np.float32)
-        img[int(0.9 / s):] *= 0.35
+        img[int(0.9 / s) :] *= 0.35
     return img
 
 
@@ -149,6 +149,5 @@ def scene_atlas(
     kinds = ["wall", "wall", "floor", "ceiling", "wall", "wall"] + ["object"] * 6 * num_objects
     faces = faces + person_faces
     kinds += ["person"] * (len(faces) - len(kinds))
-    texs = [_bake_shading(_surface_texture(rng, f, cfg.texel_m, k), f, cfg.texel_m, light)
-            for f, k in zip(faces, kinds)]
+    texs = [_bake_shading(_surface_texture(rng, f, cfg.texel_m, k), f, cfg.texel_m, light) for f, k in zip(faces, kinds)]
     return _atlas([(np.clip(x, 0, 1) * 255 + 0.5).astype(np.uint8) for x in texs])
