@@ -15,7 +15,7 @@ from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory
 from aceslam.io.tum import TumSequence, read_camera_txt, standard_tum_intrinsics, write_tum_sequence
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 W, H = 32, 24
 
 

@@ -16,7 +16,7 @@ from aceslam.eval.ate import associate_like_evo, ate_rmse, pose_aligned_errors, 
 from aceslam.geometry import make_pose, quat_xyzw_to_matrix
 from aceslam.io.trajectory import Trajectory, read_tum_trajectory, write_tum_trajectory
 
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 
 
 def _random_rotation(rng: np.random.Generator, scale: float = np.pi) -> np.ndarray:
