@@ -24,9 +24,10 @@ def other_signer(tmp_path_factory) -> Signer:
 
 @pytest.fixture(scope="session")
 def trained_map(signer) -> TrainedMap:
-    """ACE-SLAM offline on the even frames of a 40-frame synthetic orbit (320×240), features of the odd frames: ~15 s on an idle 2-core CPU."""
+    """ACE-SLAM offline on the even frames of a 40-frame synthetic orbit (320×240), features of the odd frames; a short finalize (1,000 steps)."""
     seq = SyntheticSequence(preset("demo", num_frames=40, width=320, height=240, fx=262.5, fy=262.5))
-    run = run_slam(EveryOther(seq, 0), SlamConfig(mode="offline", seed=0).with_overrides(features={"scale": 1.0}))
+    cfg = SlamConfig(mode="offline", seed=0).with_overrides(features={"scale": 1.0}, finalize={"steps": 1000})
+    run = run_slam(EveryOther(seq, 0), cfg)
     ex = run.extractor
     art = build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, {"feature_scale": 1.0})
     held_out = {i: ex.extract(seq.frame(i), seq.intrinsics) for i in range(1, len(seq), 2)}

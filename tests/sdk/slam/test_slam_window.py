@@ -78,7 +78,8 @@ def test_realtime_run_with_and_without_window_preparation(async_window):
     from aceslam.slam.runner import run_slam
 
     seq = SyntheticSequence(preset("tiny"))  # 30 frames at 30 Hz: one second of wall clock
-    cfg = SlamConfig(mode="realtime", realtime_async_window=async_window)
+    # finalizing is not under test here (and 4000 steps would be most of the run)
+    cfg = SlamConfig(mode="realtime", realtime_async_window=async_window).with_overrides(finalize={"steps": 0})
     run = run_slam(seq, cfg)
     indices = [r.index for r in run.online]
     assert indices == sorted(set(indices)) and 0 < len(indices) <= len(seq)
