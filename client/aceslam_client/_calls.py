@@ -12,7 +12,6 @@ import hashlib
 import logging
 import os
 import re
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ import httpx
 from pydantic import BaseModel, ValidationError
 
 from .errors import ApiError, IntegrityError, error_for
+from .files import atomic_write_bytes
 from .protocol.models import ExtractorInfo, ExtractorList, Health, LocalizeResponse, MapInfo, MapList, Ready
 from .protocol.wire import CONTENT_TYPE
 
@@ -188,18 +188,6 @@ def cached_model(cache_dir: Path, info: ExtractorInfo) -> Path | None:
     return None
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def store_model(cache_dir: Path, info: ExtractorInfo, response: httpx.Response) -> Path:
     """Verify downloaded model bytes (SHA-256 vs header and info) and write model + sidecar atomically."""
     data = response.content
@@ -213,7 +201,7 @@ def store_model(cache_dir: Path, info: ExtractorInfo, response: httpx.Response) 
     folder = Path(cache_dir)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{_segment(info.extractor_id, 'extractor_id')}.onnx"
-    _atomic_write(path, data)
-    _atomic_write(path.with_suffix(".json"), info.model_dump_json(indent=2).encode())
+    atomic_write_bytes(path, data)
+    atomic_write_bytes(path.with_suffix(".json"), info.model_dump_json(indent=2).encode())
     log.info("extractor %s downloaded to %s (%d bytes, sha256 verified)", info.extractor_id, path, len(data))
     return path
