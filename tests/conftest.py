@@ -1,3 +1,11 @@
+import os
+
+# One intra-op thread for torch in the tests and the processes they start (inherited): beside a
+# competing process, two OpenMP threads on a shared core wait on each other (measured: an offline
+# SLAM test 65 s with one thread, 214 s with two, next to a 2-thread benchmark). Set it yourself
+# to override.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 from pathlib import Path
 
 import pytest

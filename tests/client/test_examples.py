@@ -137,20 +137,14 @@ def uploaded_map(live, frames_dir, tmp_path_factory) -> UploadedMap:
         return UploadedMap(client.upload_map(path).map_id, path, frames_dir)
 
 
+def _map_id_args(live, uploaded_map) -> list[str]:
+    """Query 3 frames of the uploaded map's folder by map id on the live server."""
+    return ["--server", live.url, "--api-key", live.keys["all"], "--map-id", uploaded_map.map_id,
+            "--frames-dir", str(uploaded_map.frames_dir), "--queries", "3"]  # fmt: skip
+
+
 def test_upload_and_query_takes_a_map_id_and_a_frames_dir(live, uploaded_map):
-    r = _run(
-        "upload_and_query.py",
-        "--server",
-        live.url,
-        "--api-key",
-        live.keys["all"],
-        "--map-id",
-        uploaded_map.map_id,
-        "--frames-dir",
-        str(uploaded_map.frames_dir),
-        "--queries",
-        "3",
-    )
+    r = _run("upload_and_query.py", *_map_id_args(live, uploaded_map))
     assert "uploaded" not in r.stdout and re.search(r"localized [123]/3 frames", r.stdout)
 
 
@@ -210,26 +204,10 @@ def test_upload_and_query_fails_in_one_line(live, frames_dir, problem):
     ] in line
 
 
-def test_upload_and_query_in_a_venv_with_only_the_client(request, live, uploaded_map):
+def test_upload_and_query_in_a_venv_with_only_the_client(client_only_venv, live, uploaded_map):
     """The client distribution alone (no torch, no SDK) runs the example against a server."""
-    try:
-        python = request.getfixturevalue("client_only_venv")
-    except pytest.FixtureLookupError:
-        pytest.skip("no client_only_venv fixture (tests/client/conftest.py) yet")
-    r = _run(
-        "upload_and_query.py",
-        "--server",
-        live.url,
-        "--api-key",
-        live.keys["all"],
-        "--map-id",
-        uploaded_map.map_id,
-        "--frames-dir",
-        str(uploaded_map.frames_dir),
-        "--queries",
-        "3",
-        python=str(python),
-    )
+    python = client_only_venv
+    r = _run("upload_and_query.py", *_map_id_args(live, uploaded_map), python=str(python))
     assert re.search(r"localized [123]/3 frames", r.stdout) and "RGB-only query" in r.stdout
     no_sdk = subprocess.run([str(python), "-c", "import aceslam"], capture_output=True, text=True)
     assert no_sdk.returncode != 0  # the example really ran without the SDK
