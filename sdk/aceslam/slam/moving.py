@@ -28,11 +28,6 @@ from aceslam.slam.tracker import Tracker
 from aceslam.timing import StageTimer
 
 
-def _to_world(points_K3: torch.Tensor, world_from_cam: np.ndarray) -> torch.Tensor:
-    T = torch.as_tensor(world_from_cam, dtype=points_K3.dtype, device=points_K3.device)
-    return points_K3 @ T[:3, :3].T + T[:3, 3]
-
-
 def moved_keypoints(
     points_a_K3: torch.Tensor,
     world_from_a: np.ndarray,
@@ -47,8 +42,8 @@ def moved_keypoints(
     out = torch.zeros(len(points_a_K3), dtype=torch.bool, device=points_a_K3.device)
     if len(ia) == 0:
         return out
-    wa = _to_world(points_a_K3[ia], world_from_a)
-    wb = _to_world(points_b_M3[ib], world_from_b)
+    wa = to_world(points_a_K3[ia], world_from_a)
+    wb = to_world(points_b_M3[ib], world_from_b)
     out[ia] = (wa - wb).square().sum(-1) > threshold_m**2
     return out
 
