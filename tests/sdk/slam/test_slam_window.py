@@ -79,10 +79,11 @@ def test_realtime_run_with_and_without_window_preparation(async_window):
 
     seq = SyntheticSequence(preset("tiny"))  # 30 frames at 30 Hz: one second of wall clock
     # finalizing is not under test here (and 4000 steps would be most of the run)
-    # at most 3 frames/s taken: a third of a second between frames leaves the extraction thread
-    # idle time even on a loaded machine (at 10 frames/s a slow machine had none)
+    # windows are prepared only once the map exists and between frames: a one-step bootstrap and at
+    # most 3 frames/s leave the extraction thread idle time within the 1 s stream even on a loaded
+    # machine (a 40-step bootstrap there outlasted the stream)
     cfg = SlamConfig(mode="realtime", realtime_async_window=async_window, realtime_max_fps=3.0).with_overrides(
-        finalize={"steps": 0}
+        mapping={"bootstrap_steps": 1}, finalize={"steps": 0}
     )
     run = run_slam(seq, cfg)
     indices = [r.index for r in run.online]
