@@ -17,10 +17,17 @@ from aceslam_client.protocol import StartMessage, encode_frame
 from client_helpers import random_features
 
 
+#: wall seconds per stream second. The session's rate cap works on timestamps, so what it takes is
+#: unchanged; the slower clock gives the mapping thread the time a faster machine has at 1x
+#: (at 1x, on a VM ~3.5x slower than usual, tracking drifted to 33 cm ATE in CI). Real-time
+#: accuracy on the true clock is measured by ``benchmarks/slam.py``, not here.
+PACE = 4.0
+
+
 def _stream_realtime(session, frames, camera, stamps) -> None:
-    """Send frames at their timestamps by the wall clock (late frames are not waited for)."""
+    """Send frames at their timestamps (times ``PACE``) by the wall clock (late frames are not waited for)."""
     t0 = time.perf_counter()
-    rel = stamps - stamps[0]
+    rel = (stamps - stamps[0]) * PACE
     for i, f in enumerate(frames):
         delay = rel[i] - (time.perf_counter() - t0)
         if delay > 0:
