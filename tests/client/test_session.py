@@ -16,7 +16,6 @@ from aceslam_client import Client, DescriptorMismatchError, ForbiddenError, Unau
 from aceslam_client.protocol import StartMessage, encode_frame
 from client_helpers import random_features
 
-
 #: wall seconds per stream second. The session's rate cap works on timestamps, so what it takes is
 #: unchanged; the slower clock gives the mapping thread the time a faster machine has at 1x
 #: (at 1x, on a VM ~3.5x slower than usual, tracking drifted to 33 cm ATE in CI). Real-time

@@ -135,6 +135,14 @@ def _slam_args(p: argparse.ArgumentParser, out_help: str, out_default: Path | No
     p.add_argument("--seed", type=int, default=0, help="random seed of the SLAM run (demo: also of the synthetic scene)")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames (default: all)")
     p.add_argument(
+        "--holdout-every",
+        type=int,
+        default=None,
+        metavar="K",
+        help="keep every K-th frame out of SLAM entirely (never tracked or trained on) and list their timestamps "
+        "in OUT/holdout.txt, for `aceslam relocalize --frames OUT/holdout.txt` (default: use every frame)",
+    )
+    p.add_argument(
         "--key", type=Path, default=None, metavar="PEM", help="Ed25519 signing key (PEM) for the map (default: your per-user key)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -214,6 +222,10 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
     from aceslam.slam.runner import run_slam
 
     config = _config_from_args(args)
+    if args.holdout_every is not None:
+        from aceslam.io.holdout import HoldoutSplit
+
+        sequence = HoldoutSplit(sequence, args.holdout_every)
     key, key_note = signing_key_for(args.key)
     steps, show = config.finalize.steps, not args.no_progress
     with_final_bar = _takes_finalize_progress(run_slam)
@@ -232,6 +244,9 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
         final_bar.close()
     summary = write_outputs(run, sequence, args.out, lambda r, path: write_map_file(r, path, key))
     print(summary.table())
+    if "holdout" in summary.data:
+        h = summary.data["holdout"]
+        print(f"{h['frames']} frames held out (every {h['every']}-th), listed in {args.out / h['file']}")
     print(f"outputs written to {args.out}")
     if key_note:  # after the run, so an input error stays a one-line message
         print(key_note, file=sys.stderr)
@@ -242,12 +257,19 @@ def _folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
 
 
+def _check_counts(args: argparse.Namespace) -> None:
+    """Reject bad frame counts before any work (a demo renders its frames first)."""
+    if args.max_frames is not None and args.max_frames < 1:
+        raise InputError("--max-frames must be at least 1")
+    if args.holdout_every is not None and args.holdout_every < 2:
+        raise InputError(f"--holdout-every must be at least 2 (every K-th frame held out), got {args.holdout_every}")
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from aceslam.io.synthetic import SyntheticSequence, preset
     from aceslam.io.tum import TumSequence, write_tum_sequence
 
-    if args.max_frames is not None and args.max_frames < 1:
-        raise InputError("--max-frames must be at least 1")
+    _check_counts(args)
     scene = SyntheticSequence(preset(args.scene, seed=args.seed))
     seq_dir = args.out / scene.name  # the rendered frames, in TUM layout (reusable with `run --tum`)
     n = len(scene) if args.max_frames is None else min(args.max_frames, len(scene))
@@ -270,8 +292,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from aceslam.io.tum import TumSequence
 
-    if args.max_frames is not None and args.max_frames < 1:
-        raise InputError("--max-frames must be at least 1")
+    _check_counts(args)
     return _run_and_report(TumSequence(args.tum, max_frames=args.max_frames), args)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -51,14 +52,31 @@ def add_map_commands(sub: argparse._SubParsersAction, formatter: type[argparse.H
 
     rel = command(
         "relocalize",
-        "relocalize every K-th frame of a TUM folder against a map",
-        "Relocalize every K-th frame of a TUM-layout folder against a map; writes OUT/poses.txt and "
-        "OUT/summary.json (with recall and median errors when the folder has ground truth).",
+        "relocalize frames of a TUM folder against a map",
+        "Relocalize the listed frames (--frames, e.g. a run's holdout.txt) or every K-th frame of a TUM-layout "
+        "folder against a map; writes OUT/poses.txt and OUT/summary.json (with recall, median errors and wrong "
+        "poses when the folder has ground truth, after one rigid map->ground-truth transform fitted on the map's "
+        "keyframe trajectory).",
     )
     rel.add_argument("--map", type=Path, required=True, help="the .acemap file")
     rel.add_argument("--tum", type=Path, required=True, metavar="DIR", help="TUM-layout folder of the query frames")
     rel.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    rel.add_argument("--every", type=int, default=1, metavar="K", help="query every K-th frame")
+    rel.add_argument(
+        "--frames",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="query exactly the frames whose timestamps this file lists, one per line (e.g. a run's holdout.txt)",
+    )
+    rel.add_argument("--every", type=int, default=1, metavar="K", help="without --frames: query every K-th frame")
+    rel.add_argument(
+        "--keyframes",
+        type=Path,
+        default=None,
+        metavar="TRAJECTORY",
+        help="the map's keyframe trajectory (TUM) that the one map->ground-truth alignment is fitted on "
+        "(default: trajectory.txt beside the map, else the poses stored in the map)",
+    )
     rel.add_argument("--trusted", type=Path, nargs="*", default=None, help=trusted_help)
     rel.add_argument("--allow-unsigned", action="store_true", help=unsigned_help)
     rel.add_argument(
@@ -131,60 +149,83 @@ def _own_public_keys() -> list[Path]:
 
 def cmd_relocalize(args: argparse.Namespace) -> int:
     from aceslam.artifact.maps import load_map
-    from aceslam.eval.ate import pose_aligned_errors, recall
+    from aceslam.eval.reloc import QueryOutcome
     from aceslam.fileio import atomic_write_bytes
+    from aceslam.io.holdout import indices_of, read_timestamps
     from aceslam.io.trajectory import poses_from_list, write_tum_trajectory
     from aceslam.io.tum import TumSequence
 
     if args.every < 1:
         raise InputError("--every must be at least 1")
+    if args.frames is not None and (args.every != 1 or args.exclude is not None):
+        raise InputError("--frames lists the queries itself: it does not combine with --every or --exclude")
     trusted = args.trusted if args.trusted else _own_public_keys()
     scene_map = load_map(args.map, trusted, allow_unsigned=args.allow_unsigned, device=args.device)
     seq = TumSequence(args.tum, max_frames=args.max_frames)
-    excluded = _excluded_stamps(args.exclude)
     frame_stamps = seq.timestamps_F
-    stamps, poses, ms = [], [], []
-    fails = skipped = 0
-    for i in range(0, len(seq), args.every):
-        if excluded.size and np.abs(excluded - frame_stamps[i]).min() < 1e-4:
-            skipped += 1
-            continue
-        frame = seq.frame(i)
+    skipped = 0
+    if args.frames is not None:
+        indices = indices_of(read_timestamps(args.frames), frame_stamps, str(args.frames))
+    else:
+        excluded = _excluded_stamps(args.exclude)
+        every = np.arange(0, len(seq), args.every)
+        keep = np.array([not (excluded.size and np.abs(excluded - frame_stamps[i]).min() < 1e-4) for i in every], bool)
+        indices, skipped = every[keep], int((~keep).sum())
+    outcomes = []
+    for i in indices:
+        frame = seq.frame(int(i))
         t0 = time.perf_counter()
         r = scene_map.relocalize(frame, seq.intrinsics)
-        ms.append((time.perf_counter() - t0) * 1000)
-        if r.success:
-            stamps.append(frame.timestamp)
-            poses.append(r.world_from_cam)
-        else:
-            fails += 1
-    args.out.mkdir(parents=True, exist_ok=True)
-    traj = poses_from_list(stamps, poses)
-    write_tum_trajectory(args.out / "poses.txt", traj)
-    queries = len(ms)
-    summary = {
-        "map_id": scene_map.map_id,
-        "queries": queries,
-        "failed": fails,
-        "excluded": skipped,
-        "ms_per_query": float(np.mean(ms)) if ms else None,
-        "pose_alignment": "one rigid transform map->ground truth fitted to the relocalized poses (orientations, then positions)",
-    }
-    gt = seq.ground_truth
-    if gt is not None and len(traj) >= 3:
-        # the map's world frame is arbitrary (its first camera): align the relocalized poses to
-        # the ground truth with one rigid SE(3) transform, then compare pose by pose
-        te, re, _ = pose_aligned_errors(gt, traj)
-        te = np.concatenate([te, np.full(fails, np.inf)])
-        re = np.concatenate([re, np.full(fails, np.inf)])
-        summary.update(
-            recall_5cm_5deg=recall(te, re, 0.05, 5.0),
-            median_trans_err_m=float(np.median(te)),
-            median_rot_err_deg=float(np.median(re)),
+        outcomes.append(
+            QueryOutcome(frame.timestamp, r.success, r.world_from_cam, r.inliers, r.inlier_ratio, time.perf_counter() - t0)
         )
+    args.out.mkdir(parents=True, exist_ok=True)
+    ok = [q for q in outcomes if q.success]
+    write_tum_trajectory(args.out / "poses.txt", poses_from_list([q.timestamp for q in ok], [q.world_from_cam for q in ok]))
+    summary: dict = {
+        "map_id": scene_map.map_id,
+        "map_bytes": args.map.stat().st_size,
+        "queries": len(outcomes),
+        "failed": len(outcomes) - len(ok),
+        "excluded": skipped,
+        "ms_per_query": 1000 * float(np.mean([q.seconds for q in outcomes])) if outcomes else None,
+    }
+    if seq.ground_truth is not None and outcomes:
+        summary.update(_judge(seq.ground_truth, outcomes, _keyframe_trajectory(args, scene_map)))
     atomic_write_bytes(args.out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def _keyframe_trajectory(args: argparse.Namespace, scene_map):
+    """The map's keyframe trajectory, for the one map→ground-truth alignment: ``--keyframes``, else
+    ``trajectory.txt`` beside the map (a run's output folder), else the poses stored in the map."""
+    from aceslam.io.trajectory import Trajectory, read_tum_trajectory
+
+    if args.keyframes is not None:
+        return read_tum_trajectory(args.keyframes)
+    beside = args.map.parent / "trajectory.txt"
+    if beside.is_file():
+        return read_tum_trajectory(beside)
+    stored = scene_map.artifact.keyframe_poses
+    if stored:
+        return Trajectory(np.array([k.t for k in stored]), np.stack([k.matrix() for k in stored]))
+    return None
+
+
+def _judge(gt, outcomes, keyframes) -> dict:
+    """Recall and errors after one rigid map→ground-truth transform fitted on the map's keyframes."""
+    from aceslam.eval.reloc import evaluate_queries, map_to_reference
+
+    if keyframes is None:  # the poses are still written; only the judging needs the alignment
+        note = "recall not computed: no keyframe trajectory to align the map with the ground truth (pass --keyframes)"
+        print(f"note: {note}", file=sys.stderr)
+        return {"pose_alignment": None, "note": note}
+    ev = evaluate_queries(gt, map_to_reference(gt, keyframes), outcomes)
+    return {
+        **ev.summary(),
+        "pose_alignment": "one rigid transform map->ground truth fitted on the map's keyframe trajectory",
+    }
 
 
 def _excluded_stamps(path: Path | None) -> np.ndarray:

@@ -16,6 +16,7 @@ from aceslam.errors import InputError
 from aceslam.eval.ate import ate_rmse
 from aceslam.eval.outputs import plot_trajectory_png, write_ply
 from aceslam.fileio import atomic_write_bytes
+from aceslam.io.holdout import HOLDOUT_FILE, HoldoutSplit, write_timestamps
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory, write_tum_trajectory
 from aceslam.slam.runner import SlamRun
@@ -116,6 +117,9 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         "device": run.device,
         "extractor": {"id": run.extractor.extractor_id, "weights_sha256": run.extractor.weights_sha256},
     }
+    if isinstance(sequence, HoldoutSplit):  # the frames kept out of SLAM, for `aceslam relocalize --frames`
+        write_timestamps(out_dir / HOLDOUT_FILE, sequence.held_out_timestamps)
+        data["holdout"] = {"every": sequence.every, "frames": len(sequence.held_out_indices), "file": HOLDOUT_FILE}
     atomic_write_bytes(out_dir / "summary.json", (json.dumps(data, indent=2) + "\n").encode())
     return RunSummary(data)
 

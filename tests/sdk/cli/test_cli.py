@@ -190,3 +190,46 @@ def test_demo_announces_its_frames_and_can_delete_them(tmp_path, capsys, monkeyp
     folder = tmp_path / "synthetic-orbit-s0"
     assert seen == [3] and f"rendered 3 frames of 'synthetic-orbit-s0' into {folder} (" in err and " MB, " in err
     assert folder.is_dir() == keep
+
+
+@pytest.mark.slow
+def test_holdout_frames_stay_out_of_slam_and_relocalize_against_the_map(small_tum, tmp_path, capsys):
+    from aceslam.io.holdout import read_timestamps
+    from aceslam.io.trajectory import read_tum_trajectory
+    from aceslam.io.tum import TumSequence
+
+    out = tmp_path / "out"
+    args = ["run", "--tum", str(small_tum), "--out", str(out), "--mode", "offline", "--holdout-every", "4", "--no-progress"]
+    code, stdout, _ = _run_cli(args, capsys)
+    assert code == 0 and "5 frames held out" in stdout
+    stamps = TumSequence(small_tum).timestamps_F
+    held = read_timestamps(out / "holdout.txt")
+    assert np.allclose(held, stamps[3::4], atol=1e-6)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_total"] == 15 and summary["holdout"] == {"every": 4, "frames": 5, "file": "holdout.txt"}
+    online = read_tum_trajectory(out / "online_trajectory.txt").timestamps_F
+    assert len(online) == 15 and np.abs(online[:, None] - held[None, :]).min() > 1e-3  # never tracked
+
+    rel = tmp_path / "rel"
+    code, stdout, _ = _run_cli(
+        ["relocalize", "--map", str(out / "map.acemap"), "--tum", str(small_tum), "--frames", str(out / "holdout.txt"),
+         "--out", str(rel)],
+        capsys,
+    )  # fmt: skip
+    assert code == 0
+    result = json.loads((rel / "summary.json").read_text())
+    assert result["queries"] == 5 and "keyframe trajectory" in result["pose_alignment"]
+    # the held-out views lie between mapped ones: the map answers them, judged against ground truth
+    assert result["recall_10cm_10deg"] >= 0.8 and result["wrong_returned"] == 0, result
+    # --frames names the queries: --every beside it is refused with a one-line error
+    code, _, err = _run_cli(
+        ["relocalize", "--map", str(out / "map.acemap"), "--tum", str(small_tum), "--frames", str(out / "holdout.txt"),
+         "--every", "2", "--out", str(rel)],
+        capsys,
+    )  # fmt: skip
+    assert code == 2 and err.startswith("error:")
+
+
+def test_holdout_every_below_two_is_refused_before_any_work(small_tum, tmp_path, capsys):
+    code, _, err = _run_cli(["run", "--tum", str(small_tum), "--out", str(tmp_path / "o"), "--holdout-every", "1"], capsys)
+    assert code == 2 and "--holdout-every" in err and not (tmp_path / "o").exists()
