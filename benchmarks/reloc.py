@@ -1,0 +1,194 @@
+"""Relocalization benchmark: held-out recall of our map beside a keypoint-map baseline.
+
+For each sequence and seed: every K-th frame is held out of SLAM entirely (``--holdout-every``,
+the protocol of ``aceslam run --holdout-every``); offline SLAM maps the rest; the saved map (fp16
+artifact, as a user downloads it) relocalizes each held-out frame from scratch, extraction
+included; poses are judged after ONE rigid map→ground-truth transform fitted on the map's keyframe
+trajectory. In the same run, the keypoint baseline (``benchmarks/keypoint_map.py``: XFeat sparse
+points placed at ground-truth poses, brute-force matching, Kabsch RANSAC) answers the same frames,
+at full size and shrunk to ``--baseline-bytes``. Also printed: keyframe ATE, offline seconds per
+frame over the first and last 50 frames (constant cost), wrong poses returned (> 25 cm / 10°).
+
+    python benchmarks/reloc.py [--scenes ...] [--seeds N] [--max-frames N] [--holdout-every K] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from aceslam.artifact import build_artifact, parse, serialize  # noqa: E402
+from aceslam.artifact.maps import SceneMap  # noqa: E402
+from aceslam.eval.ate import ate_rmse  # noqa: E402
+from aceslam.eval.reloc import QueryOutcome, evaluate_queries, map_to_reference  # noqa: E402
+from aceslam.io.holdout import HoldoutSplit  # noqa: E402
+from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
+from aceslam.io.tum import TumSequence  # noqa: E402
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
+from keypoint_map import KeypointBaseline  # noqa: E402
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SCENES = ("synthetic-static", "synthetic-dynamic", "tum_fr1_rpy", "bonn_crowd_head")
+
+
+def make_sequence(name: str, max_frames: int | None, seed: int):
+    n = max_frames or 300
+    if name == "synthetic-static":
+        return SyntheticSequence(preset("demo", num_frames=n, seed=7 + seed))
+    if name == "synthetic-dynamic":
+        return SyntheticSequence(preset("dynamic", num_frames=n, seed=8 + seed))
+    return TumSequence(SHARED / name, max_frames=max_frames)
+
+
+class FrameClock:
+    """Offline progress callback: seconds spent on each frame (extraction + tracking + its cycles)."""
+
+    def __init__(self) -> None:
+        self.stamps: list[float] = []
+
+    def __call__(self, done: int, total: int) -> None:
+        self.stamps.append(time.perf_counter())
+
+    def per_frame_s(self) -> np.ndarray:
+        return np.diff(np.asarray(self.stamps))
+
+
+def ours(split: HoldoutSplit, seed: int) -> tuple[dict, list[QueryOutcome]]:
+    cfg = preset_config(None, mode="offline").with_overrides(seed=seed)
+    clock = FrameClock()
+    torch.manual_seed(seed)
+    run = run_slam(split, cfg, progress=clock)
+    ex = run.extractor
+    blob = serialize(build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, {}), None)
+    scene_map = SceneMap(parse(blob, None, allow_unsigned=True), torch.device("cpu"), feature_config=cfg.features, seed=seed)
+    scene_map._extractor = ex  # the run's extractor (same weights and scale), already checked
+    outcomes = []
+    base = split.base
+    for i in split.held_out_indices:
+        frame = base.frame(int(i))
+        t0 = time.perf_counter()
+        r = scene_map.relocalize(frame, base.intrinsics)
+        outcomes.append(
+            QueryOutcome(frame.timestamp, r.success, r.world_from_cam, r.inliers, r.inlier_ratio, time.perf_counter() - t0)
+        )
+    per_frame = clock.per_frame_s()
+    gt = split.ground_truth
+    row = {
+        "map_bytes": len(blob),
+        "ate_m": ate_rmse(gt, run.keyframe_trajectory).rmse_m,
+        "s_per_frame_first50": float(np.mean(per_frame[:50])),
+        "s_per_frame_last50": float(np.mean(per_frame[-50:])),
+        "finalize_s": run.finalize_s,
+    }
+    ev = evaluate_queries(gt, map_to_reference(gt, run.keyframe_trajectory), outcomes)
+    row.update(ev.summary())
+    row["ms_per_query"] = 1000 * float(np.mean([q.seconds for q in outcomes[1:] or outcomes]))  # first one warms up
+    row["confidence"] = _confidence_table(ev, outcomes)
+    return row, outcomes
+
+
+def _confidence_table(ev, outcomes: list[QueryOutcome]) -> list[dict]:
+    """Per returned query: inliers, λ, error — for calibrating the "not found" threshold."""
+    return [
+        {"inliers": q.inliers, "ratio": q.inlier_ratio, "t_err_m": float(te), "r_err_deg": float(re)}
+        for q, te, re in zip(outcomes, ev.trans_err_m_Q, ev.rot_err_deg_Q)
+        if q.success
+    ]
+
+
+def baseline(split: HoldoutSplit, max_bytes: int | None, stride: int, seed: int) -> dict:
+    kb = KeypointBaseline(torch.device("cpu"), seed=seed)
+    kmap = kb.build(split.base, split.kept_indices[::stride], max_bytes)
+    outcomes = []
+    for i in split.held_out_indices:
+        r, s = kb.relocalize(kmap, split.base, int(i))
+        outcomes.append(
+            QueryOutcome(float(split.base.timestamps_F[i]), r.success, r.world_from_cam, r.inliers, r.inlier_ratio, s)
+        )
+    ev = evaluate_queries(split.ground_truth, np.eye(4), outcomes)  # the map is in the ground truth's frame
+    row = {"map_bytes": kmap.bytes, "frames_in_map": kmap.frames_used, **ev.summary()}
+    row["ms_per_query"] = 1000 * float(np.mean([q.seconds for q in outcomes[1:] or outcomes]))
+    return row
+
+
+def fmt(v, d=3) -> str:
+    return "n/a" if v is None else (f"{v:.{d}f}" if isinstance(v, float) else str(v))
+
+
+def print_row(scene: str, who: str, r: dict) -> None:
+    cells = [
+        scene,
+        who,
+        f"{100 * r['recall_5cm_5deg']:.1f}",
+        f"{100 * r['recall_10cm_10deg']:.1f}",
+        fmt(100 * r["median_trans_err_m"] if np.isfinite(r["median_trans_err_m"]) else None, 1),
+        fmt(r["median_rot_err_deg"] if np.isfinite(r["median_rot_err_deg"]) else None, 2),
+        str(r["wrong_returned"]),
+        f"{r['ms_per_query']:.0f}",
+        f"{r['map_bytes'] / 1024:.0f}",
+        fmt(100 * r["ate_m"], 2) if "ate_m" in r else "",
+        f"{r['s_per_frame_first50']:.2f}/{r['s_per_frame_last50']:.2f}" if "s_per_frame_first50" in r else "",
+    ]
+    print(" | ".join(cells), flush=True)
+
+
+def mean_rows(rows: list[dict]) -> dict:
+    keys = [k for k, v in rows[0].items() if isinstance(v, (int, float)) and v is not None]
+    out = {k: float(np.mean([r[k] for r in rows])) for k in keys}
+    out["wrong_returned"] = int(sum(r["wrong_returned"] for r in rows))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--max-frames", type=int, default=None, help="first N frames (synthetic: N frames; default 300 / all)")
+    ap.add_argument("--holdout-every", type=int, default=10)
+    ap.add_argument("--baseline-stride", type=int, default=2, help="baseline maps every S-th mapping frame")
+    ap.add_argument("--baseline-bytes", type=int, default=1_000_000, help="the shrunk baseline's size budget")
+    ap.add_argument("--no-baseline", action="store_true")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+
+    print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
+    print(f"# held out: every {args.holdout_every}-th frame; {args.seeds} seed(s); recall after one keyframe-fitted alignment")
+    print(
+        "scene | method | R@5cm5° % | R@10cm10° % | med cm | med ° | wrong | ms/query | map KB | kf ATE cm | s/frame first/last 50"
+    )
+    results: dict = {}
+    for scene in args.scenes:
+        if scene.startswith(("tum", "bonn")) and not (SHARED / scene).is_dir():
+            print(f"# skipping {scene}: {SHARED / scene} absent", file=sys.stderr)
+            continue
+        ours_rows, base_rows, small_rows = [], [], []
+        for seed in range(args.seeds):
+            split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
+            row, _ = ours(split, seed)
+            ours_rows.append(row)
+            print_row(scene, f"ours seed {seed}", row)
+            if not args.no_baseline and seed == 0:  # the baseline's map is built from ground truth: one seed
+                base_rows.append(baseline(split, None, args.baseline_stride, seed))
+                print_row(scene, "keypoint map", base_rows[-1])
+                small_rows.append(baseline(split, args.baseline_bytes, args.baseline_stride, seed))
+                print_row(scene, f"keypoint map <= {args.baseline_bytes / 1e6:.1f} MB", small_rows[-1])
+        if args.seeds > 1:
+            print_row(scene, f"ours mean of {args.seeds}", mean_rows(ours_rows))
+        results[scene] = {"ours": ours_rows, "keypoint_map": base_rows, "keypoint_map_small": small_rows}
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
