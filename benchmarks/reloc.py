@@ -63,13 +63,21 @@ class FrameClock:
         return np.diff(np.asarray(self.stamps))
 
 
-def ours(split: HoldoutSplit, seed: int) -> tuple[dict, list[QueryOutcome]]:
+def ours(split: HoldoutSplit, seed: int, save: Path | None = None) -> tuple[dict, list[QueryOutcome]]:
     cfg = preset_config(None, mode="offline").with_overrides(seed=seed)
     clock = FrameClock()
     torch.manual_seed(seed)
     run = run_slam(split, cfg, progress=clock)
     ex = run.extractor
     blob = serialize(build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, {}), None)
+    if save is not None:  # the map, its keyframes and the held-out list: query variants without re-mapping
+        from aceslam.io.holdout import write_timestamps
+        from aceslam.io.trajectory import write_tum_trajectory
+
+        save.mkdir(parents=True, exist_ok=True)
+        (save / "map.acemap").write_bytes(blob)
+        write_tum_trajectory(save / "trajectory.txt", run.keyframe_trajectory)
+        write_timestamps(save / "holdout.txt", split.held_out_timestamps)
     scene_map = SceneMap(parse(blob, None, allow_unsigned=True), torch.device("cpu"), feature_config=cfg.features, seed=seed)
     scene_map._extractor = ex  # the run's extractor (same weights and scale), already checked
     outcomes = []
@@ -159,6 +167,9 @@ def main() -> None:
     ap.add_argument("--baseline-bytes", type=int, default=1_000_000, help="the shrunk baseline's size budget")
     ap.add_argument("--no-baseline", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument(
+        "--save-maps", type=Path, default=None, metavar="DIR", help="write each map with its trajectory.txt and holdout.txt"
+    )
     args = ap.parse_args()
 
     print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
@@ -174,7 +185,7 @@ def main() -> None:
         ours_rows, base_rows, small_rows = [], [], []
         for seed in range(args.seeds):
             split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
-            row, _ = ours(split, seed)
+            row, _ = ours(split, seed, args.save_maps / f"{scene}-s{seed}" if args.save_maps else None)
             ours_rows.append(row)
             print_row(scene, f"ours seed {seed}", row)
             if not args.no_baseline and seed == 0:  # the baseline's map is built from ground truth: one seed

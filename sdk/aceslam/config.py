@@ -209,6 +209,30 @@ class FinalizeConfig:
 
 
 @dataclass(frozen=True)
+class BackendConfig:
+    """The keyframe pose graph solved after the last frame, before the final refit (docs/design.md#backend)."""
+
+    enabled: bool = True  # correct the keyframe poses with a pose graph before finalizing (False = as tracked)
+    sequential: int = 3  # edges from each keyframe to this many previous keyframes
+    loop_candidates: int = 6  # older keyframes near a keyframe's pose tried as loop edges (0 = none)
+    loop_max_distance_m: float = 0.8  # loop candidates: camera centres closer than this, metres
+    loop_max_angle_deg: float = 45.0  # loop candidates: viewing directions closer than this, degrees
+    min_inliers: int = 40  # an edge needs this many 3D–3D tracking-keypoint inliers
+    min_inlier_ratio: float = 0.3  # and this share of its matches
+    inlier_threshold_m: float = 0.03  # RANSAC residual of an edge's matches, metres
+    sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
+    sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees
+
+    def __post_init__(self) -> None:
+        if self.sequential < 1 or self.loop_candidates < 0 or self.min_inliers < 3 or not 0 <= self.min_inlier_ratio <= 1:
+            raise ConfigError(f"invalid backend config: {self}")
+        if min(self.loop_max_distance_m, self.loop_max_angle_deg, self.inlier_threshold_m) <= 0:
+            raise ConfigError(f"backend distances and thresholds must be > 0: {self}")
+        if self.sigma_trans_m <= 0 or self.sigma_rot_deg <= 0:
+            raise ConfigError(f"backend noise must be > 0: {self}")
+
+
+@dataclass(frozen=True)
 class SlamConfig:
     """Everything the SLAM system needs."""
 
@@ -220,6 +244,7 @@ class SlamConfig:
     moving: MovingConfig = field(default_factory=MovingConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)
     finalize: FinalizeConfig = field(default_factory=FinalizeConfig)
+    backend: BackendConfig = field(default_factory=BackendConfig)
     mode: Mode = "realtime"  # strict real time (frames skipped while busy) or offline (every frame)
     realtime_max_fps: float = 10.0  # real time: frames taken per second at most (0 = as many as extraction keeps up with)
     realtime_async_window: bool = (

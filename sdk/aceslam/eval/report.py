@@ -109,6 +109,7 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         "stages": timer,
         "map_steps": run.extra["map_steps"],  # while frames came in
         "final_steps": run.extra["final_steps"],  # finalizing the map after the last frame
+        "pose_graph": run.extra.get("pose_graph"),  # edges and the largest keyframe move (null: not run)
         "samples_trained": run.system.samples_seen,
         "mean_final_inlier_ratio": float(np.mean([r.inlier_ratio for _, r in run.final])) if run.final else None,
         "moving_content": moving_content_summary(run),

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.ransac import RelocResult
+from aceslam.slam.backend import BackendResult
 from aceslam.slam.frames import FrameResult, Keyframe
 from aceslam.slam.mapper import StepsFn
 from aceslam.slam.system import AceSlam
@@ -74,7 +75,8 @@ class Finished:
     ``final``: every keyframe relocalized against the final map (the evaluated trajectory);
     ``before_finalize``: the same right after the last frame, before finalizing (the paper's
     protocol; None when not asked for or finalizing is off); ``finalize_s``: seconds finalizing
-    took; ``stream_steps`` / ``stream_samples``: map steps and samples while frames came in.
+    took; ``stream_steps`` / ``stream_samples``: map steps and samples while frames came in;
+    ``backend``: what the keyframe pose graph did before finalizing (None: not run).
     """
 
     final: list[tuple[Keyframe, RelocResult]]
@@ -82,6 +84,7 @@ class Finished:
     finalize_s: float
     stream_steps: int
     stream_samples: int
+    backend: BackendResult | None = None
 
 
 class SlamLoop:
@@ -138,15 +141,17 @@ class SlamLoop:
         relocalize every keyframe against the final map."""
         system = self.system
         stream_steps, stream_samples = system.map_steps_done, system.samples_seen
-        before, finalize_s = None, 0.0
-        if system.config.finalize.steps > 0:
+        before, finalize_s, backend = None, 0.0, None
+        if system.config.finalize.steps > 0:  # the pose graph only with a refit on its poses
             if before_finalize:
                 with self.timer.stage("final_relocalize"):
                     before = system.final_keyframe_results()
+            with self.timer.stage("pose_graph"):
+                backend = system.correct_poses()
             t0 = time.perf_counter()
             with self.timer.stage("finalize"):
                 system.finalize(finalize_progress)
             finalize_s = time.perf_counter() - t0
         with self.timer.stage("final_relocalize"):
             final = system.final_keyframe_results()
-        return Finished(final, before, finalize_s, stream_steps, stream_samples)
+        return Finished(final, before, finalize_s, stream_steps, stream_samples, backend)

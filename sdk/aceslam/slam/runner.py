@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
@@ -147,6 +147,7 @@ def run_slam(
             "map_steps": done.stream_steps,
             "samples": done.stream_samples,
             "final_steps": system.map_steps_done - done.stream_steps,
+            "pose_graph": None if done.backend is None else asdict(done.backend),
         },
         final_before_finalize=done.before_finalize,
         finalize_s=done.finalize_s,

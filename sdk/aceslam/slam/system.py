@@ -20,6 +20,7 @@ from aceslam.config import SlamConfig
 from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.heads import SceneHead, build_head
 from aceslam.reloc.ransac import RelocResult
+from aceslam.slam.backend import BackendResult, PoseGraphBackend
 from aceslam.slam.frames import FrameResult, Keyframe
 from aceslam.slam.keyframes import KeyframePolicy
 from aceslam.slam.mapper import Mapper, PollFn, StepsFn, _no_poll
@@ -72,6 +73,7 @@ class AceSlam:
         self.moving = MovingContent(config, self.head, self.tracker, self.timer)
         self.policy = KeyframePolicy(config)
         self.mapper = Mapper(config, self.head, self.tracker, self.timer, rng, generator, self.poses.moves_poses)
+        self.backend = PoseGraphBackend(config.backend, config.tracking.match_min_similarity, config.seed)
         self.keyframes: list[Keyframe] = []
         self.latest: Keyframe | None = None
         self.previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
@@ -138,6 +140,13 @@ class AceSlam:
     def prepare_window(self) -> bool:
         """Select and relocalize the next window now, from another thread (see :meth:`Mapper.prepare_window`)."""
         return self.mapper.prepare_window(self.keyframes, self.latest)
+
+    def correct_poses(self) -> BackendResult | None:
+        """Remove drift from the keyframe poses with the pose graph (see :mod:`aceslam.slam.backend`);
+        None when it is off, the poses are fixed (ground truth), or there is no loop edge."""
+        if not (self.config.backend.enabled and self.poses.moves_poses):
+            return None
+        return self.backend.optimize(self.keyframes)
 
     def finalize(self, progress: StepsFn | None = None) -> int:
         """Refit the map to every keyframe (see :meth:`Mapper.finalize`); returns the steps taken."""

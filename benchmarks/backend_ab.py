@@ -1,0 +1,91 @@
+"""A/B of the keyframe pose graph on one mapping run: the same stream, finished with and without it.
+
+SLAM runs once over the mapping frames (every ``--holdout-every``-th frame held out) with the
+finalize off; the system is then copied and finished twice: as tracked, and with the pose graph
+before the final refit. Prints keyframe ATE, held-out recall and the pose graph's edges per
+variant, so the difference is the backend's alone (same tracking, same random streams).
+
+    python benchmarks/backend_ab.py --scenes tum_fr1_rpy [--max-frames N] [--seeds N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from aceslam.artifact import build_artifact, parse, serialize  # noqa: E402
+from aceslam.artifact.maps import SceneMap  # noqa: E402
+from aceslam.eval.ate import ate_rmse  # noqa: E402
+from aceslam.eval.reloc import QueryOutcome, evaluate_queries, map_to_reference  # noqa: E402
+from aceslam.io.holdout import HoldoutSplit  # noqa: E402
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.slam.frames import keyframe_trajectory  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
+from reloc import SCENES, make_sequence  # noqa: E402
+
+
+def finish(system, config, split: HoldoutSplit, queries, with_backend: bool) -> dict:
+    system = copy.deepcopy(system)
+    system.config = system.mapper.config = config
+    t0 = time.perf_counter()
+    graph = system.backend.optimize(system.keyframes) if with_backend else None
+    graph_s = time.perf_counter() - t0
+    system.finalize()
+    traj = keyframe_trajectory(system.final_keyframe_results())
+    gt = split.ground_truth
+    blob = serialize(build_artifact(system.head, "xfeat-dense", "0" * 64, system.head_dim, {}), None)
+    scene_map = SceneMap(parse(blob, None, allow_unsigned=True), torch.device("cpu"), seed=0)
+    out = []
+    for f in queries:
+        r = scene_map.relocalize_features(f)
+        out.append(QueryOutcome(f.timestamp, r.success, r.world_from_cam, r.inliers, r.inlier_ratio, 0.0))
+    ev = evaluate_queries(gt, map_to_reference(gt, traj), out).summary()
+    return {
+        "ate_cm": 100 * ate_rmse(gt, traj).rmse_m,
+        "r5": 100 * ev["recall_5cm_5deg"],
+        "r10": 100 * ev["recall_10cm_10deg"],
+        "wrong": ev["wrong_returned"],
+        "graph": graph,
+        "graph_s": graph_s,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", nargs="+", default=["tum_fr1_rpy"], choices=SCENES)
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument("--holdout-every", type=int, default=10)
+    args = ap.parse_args()
+    print("scene | seed | variant | kf ATE cm | R@5 % | R@10 % | wrong | edges seq/loop | max move cm | graph s")
+    for scene in args.scenes:
+        for seed in range(args.seeds):
+            split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
+            full = preset_config(None, mode="offline").with_overrides(seed=seed)
+            stream = full.with_overrides(finalize={"steps": 0})
+            torch.manual_seed(seed)
+            run = run_slam(split, stream)
+            run.system.head_dim = run.extractor.descriptor_dim
+            queries = [run.extractor.extract(split.base.frame(int(i)), split.intrinsics) for i in split.held_out_indices]
+            for with_backend in (False, True):
+                r = finish(run.system, full, split, queries, with_backend)
+                g = r["graph"]
+                edges = f"{g.sequential_edges}/{g.loop_edges}" if g else "-"
+                move = f"{100 * g.max_move_m:.1f}" if g else "-"
+                name = "pose graph" if with_backend else "as tracked"
+                print(
+                    f"{scene} | {seed} | {name} | {r['ate_cm']:.2f} | {r['r5']:.1f} | {r['r10']:.1f} | {r['wrong']}"
+                    f" | {edges} | {move} | {r['graph_s']:.1f}",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,163 @@
+"""Keyframe pose graph: drift removed from the keyframe poses before the map's final refit.
+
+Tracking chains each frame to its recent keyframes, so its errors add up (drift); the map learns
+the drifted poses and relocalizes new views against them. The keyframes of a room see the same
+places again and again: 3D–3D matches of their tracking keypoints (depth on both sides) give
+relative poses between keyframes far apart in time, which tracking never compared. This module
+builds those edges (sequential ones to the previous keyframes, loop ones to older keyframes whose
+pose is near), solves the pose graph with GTSAM (Levenberg–Marquardt, a Huber kernel on each edge
+so a wrong edge cannot pull the graph), the first keyframe fixed, and moves the keyframes to the
+solution. :meth:`~aceslam.slam.mapper.Mapper.finalize` then refits the map on the corrected poses.
+
+GTSAM rather than pypose (docs/design.md#backend): a maintained factor-graph library whose
+``Pose3`` graph with robust noise models is exactly this problem, solved in milliseconds for a
+few hundred keyframes on the CPU, with no autograd graph to build.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from aceslam.config import BackendConfig, RansacConfig
+from aceslam.features.matching import mutual_matches
+from aceslam.reloc.ransac import ransac_pose
+from aceslam.slam.frames import Keyframe
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Edge:
+    """A relative pose between keyframes ``i`` < ``j``: ``i_from_j`` (4×4, metres) from ``inliers`` matches."""
+
+    i: int
+    j: int
+    i_from_j: np.ndarray
+    inliers: int
+
+
+@dataclass(frozen=True)
+class BackendResult:
+    """What the pose graph did: edges used (sequential / loop), the largest keyframe move (m),
+    and the graph error before and after (GTSAM's robust cost)."""
+
+    sequential_edges: int
+    loop_edges: int
+    max_move_m: float
+    error_before: float
+    error_after: float
+
+
+def _static_keypoints(kf: Keyframe) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Descriptors ``(K, D)`` and camera points ``(K, 3)`` of a keyframe's tracking keypoints not on moving content."""
+    f = kf.features
+    if f.track_descriptors_KD is None or f.track_points_K3 is None:
+        return None
+    if kf.moving_K is None:
+        return f.track_descriptors_KD, f.track_points_K3
+    keep = ~kf.moving_K
+    return f.track_descriptors_KD[keep], f.track_points_K3[keep]
+
+
+class PoseGraphBackend:
+    """Builds keyframe edges from tracking-keypoint matches and corrects the poses with GTSAM."""
+
+    def __init__(self, config: BackendConfig, min_similarity: float, seed: int) -> None:
+        self.config = config
+        self.min_similarity = min_similarity  # descriptor matches, as tracking takes them
+        self.generator = torch.Generator().manual_seed(seed + 2)
+        self.ransac = RansacConfig(
+            hypotheses=128,
+            inlier_threshold_m=config.inlier_threshold_m,
+            max_points=1024,
+            refine_iterations=3,
+            min_inliers=config.min_inliers,
+            min_inlier_ratio=config.min_inlier_ratio,
+            ray_iterations=0,
+        )
+
+    def edge(self, keyframes: list[Keyframe], i: int, j: int) -> Edge | None:
+        """The relative pose of keyframes ``i`` and ``j`` from their keypoint matches, or None."""
+        kp_i, kp_j = _static_keypoints(keyframes[i]), _static_keypoints(keyframes[j])
+        if kp_i is None or kp_j is None:
+            return None
+        in_j, in_i = mutual_matches(kp_j[0], kp_i[0], self.min_similarity)
+        if len(in_j) < self.config.min_inliers:
+            return None
+        # j's points mapped into i's camera: the "world" of this RANSAC is keyframe i's camera
+        r = ransac_pose(kp_j[1][in_j], kp_i[1][in_i], self.ransac, self.generator)
+        if not r.success:
+            return None
+        return Edge(i, j, r.world_from_cam, r.inliers)
+
+    def candidates(self, keyframes: list[Keyframe]) -> list[tuple[int, int, bool]]:
+        """Pairs ``(i, j, is_loop)``: each keyframe with its previous ``sequential`` keyframes, and
+        with up to ``loop_candidates`` older ones whose camera is near (position and viewing direction)."""
+        cfg = self.config
+        poses = np.stack([kf.world_from_cam for kf in keyframes])
+        centres, axes = poses[:, :3, 3], poses[:, :3, 2]
+        cos_max = np.cos(np.radians(cfg.loop_max_angle_deg))
+        pairs = []
+        for j in range(1, len(keyframes)):
+            first_seq = max(0, j - cfg.sequential)
+            pairs += [(i, j, False) for i in range(first_seq, j)]
+            if cfg.loop_candidates == 0 or first_seq == 0:
+                continue
+            dist = np.linalg.norm(centres[:first_seq] - centres[j], axis=1)
+            near = np.flatnonzero((dist < cfg.loop_max_distance_m) & (axes[:first_seq] @ axes[j] > cos_max))
+            if len(near) > cfg.loop_candidates:  # spread over time, not the nearest cluster only
+                near = near[np.linspace(0, len(near) - 1, cfg.loop_candidates).round().astype(int)]
+            pairs += [(int(i), j, True) for i in near]
+        return pairs
+
+    def optimize(self, keyframes: list[Keyframe]) -> BackendResult | None:
+        """Correct ``keyframes``' poses in place (the first stays); None when there is no graph to solve."""
+        if len(keyframes) < 3:
+            return None
+        edges: list[tuple[Edge, bool]] = []
+        for i, j, is_loop in self.candidates(keyframes):
+            e = self.edge(keyframes, i, j)
+            if e is not None:
+                edges.append((e, is_loop))
+        if not any(is_loop for _, is_loop in edges):
+            log.info("pose graph: no loop edge among %d keyframes; poses left as tracked", len(keyframes))
+            return None
+        solved, before, after = self._solve(keyframes, [e for e, _ in edges])
+        moves = [float(np.linalg.norm(p[:3, 3] - kf.world_from_cam[:3, 3])) for p, kf in zip(solved, keyframes)]
+        for p, kf in zip(solved, keyframes):
+            kf.world_from_cam = p
+        result = BackendResult(
+            sequential_edges=sum(not loop for _, loop in edges),
+            loop_edges=sum(loop for _, loop in edges),
+            max_move_m=max(moves),
+            error_before=before,
+            error_after=after,
+        )
+        log.info("pose graph: %s", result)
+        return result
+
+    def _solve(self, keyframes: list[Keyframe], edges: list[Edge]) -> tuple[list[np.ndarray], float, float]:
+        import gtsam  # imported here: only the backend needs it
+
+        cfg = self.config
+        graph = gtsam.NonlinearFactorGraph()
+        values = gtsam.Values()
+        for k, kf in enumerate(keyframes):
+            values.insert(k, gtsam.Pose3(kf.world_from_cam))
+        graph.add(gtsam.NonlinearEqualityPose3(0, gtsam.Pose3(keyframes[0].world_from_cam)))  # the world frame
+        sigmas = np.array([np.radians(cfg.sigma_rot_deg)] * 3 + [cfg.sigma_trans_m] * 3)
+        noise = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(1.345), gtsam.noiseModel.Diagonal.Sigmas(sigmas)
+        )
+        for e in edges:
+            graph.add(gtsam.BetweenFactorPose3(e.i, e.j, gtsam.Pose3(e.i_from_j), noise))
+        before = graph.error(values)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(50)
+        solution = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+        after = graph.error(solution)
+        return [solution.atPose3(k).matrix() for k in range(len(keyframes))], float(before), float(after)
