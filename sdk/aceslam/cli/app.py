@@ -175,22 +175,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run = sub.add_parser(
         "run",
-        help="run SLAM on a TUM-layout RGB-D folder",
+        help="run SLAM on a recorded RGB-D sequence (TUM, 7-Scenes, ScanNet, Replica, .bag, .r3d)",
         formatter_class=HelpFormatter,
-        description="Run SLAM on a TUM-layout folder and write trajectory.txt, online_trajectory.txt, "
+        description="Run SLAM on a recorded RGB-D sequence and write trajectory.txt, online_trajectory.txt, "
         "map.acemap, points.ply, trajectory.png and summary.json into OUT.",
     )
-    run.add_argument(
+    from aceslam.io.sources import SUPPORTED_KINDS
+
+    src = run.add_mutually_exclusive_group(required=True)
+    src.add_argument("--input", metavar="PATH", help="recorded RGB-D input, its kind detected: " + "; ".join(SUPPORTED_KINDS))
+    src.add_argument(
         "--tum",
         type=Path,
-        required=True,
         metavar="DIR",
-        help="TUM-layout folder (rgb.txt, depth.txt, camera.txt, groundtruth.txt)",
+        help="TUM-layout folder (rgb.txt, depth.txt, camera.txt, groundtruth.txt); same as --input",
     )
     _slam_args(run, "output folder (required)", None)
+    from aceslam.cli.export import add_export_command
     from aceslam.cli.maps import add_map_commands
 
     add_map_commands(sub, HelpFormatter)
+    add_export_command(sub, HelpFormatter)
     return ap
 
 
@@ -290,10 +295,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from aceslam.io.tum import TumSequence
+    from aceslam.io.sources import open_sequence
 
     _check_counts(args)
-    return _run_and_report(TumSequence(args.tum, max_frames=args.max_frames), args)
+    return _run_and_report(open_sequence(args.input or args.tum, max_frames=args.max_frames), args)
 
 
 def _quiet_broken_pipe() -> int:
@@ -314,6 +319,9 @@ def main(argv: list[str] | None = None) -> int:
     from aceslam.cli.maps import MAP_HANDLERS
 
     handlers.update(MAP_HANDLERS)
+    from aceslam.cli.export import cmd_export
+
+    handlers["export"] = cmd_export
     try:
         code = handlers[args.command](args)
         sys.stdout.flush()  # here, so a closed pipe is handled below, not at interpreter exit

@@ -153,7 +153,7 @@ def test_help_gives_every_option_a_text_and_its_default(capsys):
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     text = " ".join(capsys.readouterr().out.split())  # unwrapped
-    assert "--tum DIR --out DIR [" in text  # --out is not shown as optional
+    assert "(--input PATH | --tum DIR) --out DIR [" in text  # --out is not shown as optional
     for needle in (
         "--head {trimlp,hommlp} map network",
         "(default: trimlp)",
