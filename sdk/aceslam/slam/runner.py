@@ -30,7 +30,7 @@ from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory, poses_from_list
 from aceslam.reloc.ransac import RelocResult
 from aceslam.slam.frames import FrameResult, Keyframe, keyframe_trajectory
-from aceslam.slam.loop import Mailbox, SlamLoop
+from aceslam.slam.loop import Mailbox, ResultFn, SlamLoop
 from aceslam.slam.mapper import StepsFn
 from aceslam.slam.system import AceSlam, PoseSource
 from aceslam.timing import StageTimer
@@ -104,11 +104,13 @@ def run_slam(
     progress: ProgressFn | None = None,
     finalize_progress: StepsFn | None = None,
     poses: PoseSource | None = None,
+    on_result: ResultFn | None = None,
 ) -> SlamRun:
     """Run ACE-SLAM on ``sequence`` with ``config`` (mode, device, seed inside).
 
     ``progress(frames passed, total)`` while frames come in; ``finalize_progress(steps done, total)``
-    while the map is finalized; ``poses``: where the trained-on poses come from (default: tracking).
+    while the map is finalized; ``poses``: where the trained-on poses come from (default: tracking);
+    ``on_result(FrameResult)`` for each inserted frame, on the tracking/mapping thread (keep it cheap).
     """
     if len(sequence) == 0:
         raise SequenceError(f"sequence {sequence.name!r} has no frames")
@@ -117,7 +119,7 @@ def run_slam(
     timer = StageTimer(trace=("cycle",))
     extractor = build_extractor(config.features, device, timer)
     system = AceSlam(config, extractor.descriptor_dim, device, timer=timer, poses=poses)
-    loop = SlamLoop(system)
+    loop = SlamLoop(system, on_result)
     # two cores: one for extraction, one for tracking/mapping; on CUDA the CPU work is light
     all_threads = max(1, torch.get_num_threads())
     threads = 1 if config.mode == "realtime" else all_threads
