@@ -16,6 +16,7 @@ LAYERS = [
     {"reloc"},
     {"slam", "artifact"},
     {"eval"},
+    {"viz"},
     {"cli"},
 ]
 RANK = {pkg: i for i, layer in enumerate(LAYERS) for pkg in layer}

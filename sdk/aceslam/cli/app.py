@@ -146,6 +146,9 @@ def _slam_args(p: argparse.ArgumentParser, out_help: str, out_default: Path | No
         "--key", type=Path, default=None, metavar="PEM", help="Ed25519 signing key (PEM) for the map (default: your per-user key)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from aceslam.cli.view import add_viz_options
+
+    add_viz_options(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -196,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_map_commands(sub, HelpFormatter)
     add_export_command(sub, HelpFormatter)
+    from aceslam.cli.view import add_view_command
+
+    add_view_command(sub, HelpFormatter)
     return ap
 
 
@@ -242,6 +248,11 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
         "finalizing: map steps over all keyframes", show, "relocalizing the keyframes against the final map", "step", bar
     )
     kwargs: dict = {"finalize_progress": final_bar} if with_final_bar else {}
+    from aceslam.cli.view import finish_viz, start_viz
+
+    viz = start_viz(args, sequence)  # None without --viz / --viz-save
+    if viz is not None:
+        kwargs["on_result"] = viz.on_result
     try:
         run = run_slam(sequence, config, progress=bar, **kwargs)
     finally:
@@ -253,6 +264,8 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
         h = summary.data["holdout"]
         print(f"{h['frames']} frames held out (every {h['every']}-th), listed in {args.out / h['file']}")
     print(f"outputs written to {args.out}")
+    if viz is not None:
+        finish_viz(viz, args.out, sequence, args.viz_save)
     if key_note:  # after the run, so an input error stays a one-line message
         print(key_note, file=sys.stderr)
     return 0
@@ -322,7 +335,12 @@ def main(argv: list[str] | None = None) -> int:
     from aceslam.cli.export import cmd_export
 
     handlers["export"] = cmd_export
+    from aceslam.cli.view import check_viz_options, cmd_view
+
+    handlers["view"] = cmd_view
     try:
+        if args.command in ("demo", "run"):
+            check_viz_options(args)  # before rendering or reading any frame
         code = handlers[args.command](args)
         sys.stdout.flush()  # here, so a closed pipe is handled below, not at interpreter exit
         return code
