@@ -49,6 +49,27 @@ def check_display() -> None:
         )
 
 
+def default_blueprint(rr: ModuleType) -> Any:
+    """The layout a recording opens with: the 3D world (trajectories, frusta, map points) beside
+    λ / static share, the inlier count and the summary (entity paths: :mod:`aceslam.viz.logger`)."""
+    rrb = rr.blueprint
+    side = rrb.Vertical(
+        rrb.TimeSeriesView(
+            name="inlier ratio λ, static share",
+            origin="metrics",
+            contents=["metrics/inlier_ratio", "metrics/static_share"],
+        ),
+        rrb.TimeSeriesView(name="inliers", origin="metrics", contents=["metrics/inliers"]),
+        rrb.TextDocumentView(name="summary", origin="summary"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial3DView(name="world", origin="world"), side, column_shares=[3, 1]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )
+
+
 def open_recording(recording_name: str, spawn: bool = False, save_path: Path | None = None) -> Any:
     """A ``rerun.RecordingStream`` named ``recording_name`` that streams to a spawned (or already
     running) viewer when ``spawn``, and/or writes ``save_path`` (an ``.rrd``). At least one is needed."""
@@ -68,6 +89,6 @@ def open_recording(recording_name: str, spawn: bool = False, save_path: Path | N
         # the port is reused, as rr.spawn does)
         rr.spawn(executable_path=_viewer_executable(), connect=False, recording=rec)
         sinks.append(rr.GrpcSink())
-    rec.set_sinks(*sinks)
+    rec.set_sinks(*sinks, default_blueprint=default_blueprint(rr))
     log.info("Rerun recording %r: %s", recording_name, ", ".join(type(s).__name__ for s in sinks))
     return rec

@@ -71,6 +71,9 @@ def test_logger_writes_the_expected_entities(tmp_path: Path, rrd_rows, entities_
     assert rows["/world/map/points", "Points3D:positions"] == 1
     assert rrd_rows(path, instances=True)["/world/map/points", "Points3D:positions"] == 50
     assert rows["/summary", "TextDocument:text"] == 1
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(path).blueprints()) == 1  # the default layout travels with the recording
 
 
 def test_ply_round_trip_and_bad_files(tmp_path: Path) -> None:
