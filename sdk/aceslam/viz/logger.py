@@ -63,6 +63,7 @@ FRUSTUM_DEPTH_M = 0.1
 #: largest ground-truth to first-frame timestamp difference for anchoring (seconds)
 GT_ANCHOR_MAX_DT_S = 0.02
 POINT_RADIUS_M = 0.004
+LINE_RADIUS_M = 0.003
 # RGB
 _ONLINE_RGB = (40, 110, 230)
 _KEYFRAME_RGB = (230, 120, 30)
@@ -126,7 +127,7 @@ class RerunLogger:
         return self.rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])
 
     def _strip(self, positions_N3: np.ndarray, rgb: tuple[int, int, int]) -> Any:
-        return self.rr.LineStrips3D([np.asarray(positions_N3, dtype=np.float32)], colors=[rgb], radii=[0.003])
+        return self.rr.LineStrips3D([np.asarray(positions_N3, dtype=np.float32)], colors=[rgb], radii=[LINE_RADIUS_M])
 
     # -- per frame ----------------------------------------------------------------------------
     def log_pose(self, frame_index: int, timestamp: float, world_from_cam_44: np.ndarray) -> None:
