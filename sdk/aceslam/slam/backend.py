@@ -17,7 +17,7 @@ few hundred keyframes on the CPU, with no autograd graph to build.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -66,18 +66,19 @@ def _static_keypoints(kf: Keyframe) -> tuple[torch.Tensor, torch.Tensor] | None:
 class PoseGraphBackend:
     """Builds keyframe edges from tracking-keypoint matches and corrects the poses with GTSAM."""
 
-    def __init__(self, config: BackendConfig, min_similarity: float, seed: int) -> None:
+    def __init__(self, config: BackendConfig, ransac: RansacConfig, min_similarity: float, seed: int) -> None:
+        """``ransac``: tracking's (its ray-weighted refinement: depth noise grows along the ray), with
+        the edge thresholds of ``config``; ``min_similarity``: descriptor matches as tracking takes them."""
         self.config = config
-        self.min_similarity = min_similarity  # descriptor matches, as tracking takes them
+        self.min_similarity = min_similarity
         self.generator = torch.Generator().manual_seed(seed + 2)
-        self.ransac = RansacConfig(
+        self.ransac = replace(
+            ransac,
             hypotheses=128,
             inlier_threshold_m=config.inlier_threshold_m,
-            max_points=1024,
             refine_iterations=3,
             min_inliers=config.min_inliers,
             min_inlier_ratio=config.min_inlier_ratio,
-            ray_iterations=0,
         )
 
     def edge(self, keyframes: list[Keyframe], i: int, j: int) -> Edge | None:

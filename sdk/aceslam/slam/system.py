@@ -73,7 +73,7 @@ class AceSlam:
         self.moving = MovingContent(config, self.head, self.tracker, self.timer)
         self.policy = KeyframePolicy(config)
         self.mapper = Mapper(config, self.head, self.tracker, self.timer, rng, generator, self.poses.moves_poses)
-        self.backend = PoseGraphBackend(config.backend, config.tracking.match_min_similarity, config.seed)
+        self.backend = PoseGraphBackend(config.backend, config.ransac, config.tracking.match_min_similarity, config.seed)
         self.keyframes: list[Keyframe] = []
         self.latest: Keyframe | None = None
         self.previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
