@@ -5,7 +5,7 @@ finalize off; the system is then copied and finished twice: as tracked, and with
 before the final refit. Prints keyframe ATE, held-out recall and the pose graph's edges per
 variant, so the difference is the backend's alone (same tracking, same random streams).
 
-    python benchmarks/backend_ab.py --scenes tum_fr1_rpy [--max-frames N] [--seeds N]
+    python benchmarks/backend_ab.py --scenes tum_fr1_rpy [--max-frames N] [--seeds N] [--mode realtime]
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -31,8 +32,14 @@ from aceslam.slam.runner import run_slam  # noqa: E402
 from reloc import SCENES, make_sequence  # noqa: E402
 
 
+def copy_system(system):
+    """A deep copy of a streamed system (its locks replaced by fresh ones: they cannot be copied)."""
+    locks = [system.timer._lock, system.mapper._prepared_lock]
+    return copy.deepcopy(system, memo={id(lock): threading.Lock() for lock in locks})
+
+
 def finish(system, config, split: HoldoutSplit, queries, with_backend: bool) -> dict:
-    system = copy.deepcopy(system)
+    system = copy_system(system)
     system.config = system.mapper.config = config
     t0 = time.perf_counter()
     graph = system.backend.optimize(system.keyframes) if with_backend else None
@@ -63,12 +70,14 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=1)
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--holdout-every", type=int, default=10)
+    ap.add_argument("--mode", choices=("offline", "realtime"), default="offline")
     args = ap.parse_args()
+    print(f"# {args.mode}, every {args.holdout_every}-th frame held out")
     print("scene | seed | variant | kf ATE cm | R@5 % | R@10 % | wrong | edges seq/loop | max move cm | graph s")
     for scene in args.scenes:
         for seed in range(args.seeds):
             split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
-            full = preset_config(None, mode="offline").with_overrides(seed=seed)
+            full = preset_config(None, mode=args.mode).with_overrides(seed=seed)
             stream = full.with_overrides(finalize={"steps": 0})
             torch.manual_seed(seed)
             run = run_slam(split, stream)
