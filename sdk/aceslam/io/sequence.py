@@ -1,4 +1,4 @@
-"""The RGB-D sequence interface shared by the TUM reader and the synthetic generator."""
+"""The RGB-D sequence interface every source implements (recorded files, the synthetic generator)."""
 
 from __future__ import annotations
 
@@ -45,3 +45,24 @@ class RGBDSequence(ABC):
         if len(t) < 2:
             return 0.0
         return float(t[-1] - t[0] + (t[-1] - t[0]) / (len(t) - 1))
+
+
+class LoadedSequence(RGBDSequence):
+    """A sequence whose intrinsics, timestamps and ground truth are read once, up front (every
+    file-backed reader): subclasses set ``_intrinsics``, ``_stamps`` and ``_gt`` and implement ``frame``."""
+
+    _intrinsics: Intrinsics
+    _stamps: np.ndarray
+    _gt: Trajectory | None = None
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return self._intrinsics
+
+    @property
+    def timestamps_F(self) -> np.ndarray:
+        return self._stamps
+
+    @property
+    def ground_truth(self) -> Trajectory | None:
+        return self._gt

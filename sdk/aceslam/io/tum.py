@@ -24,7 +24,7 @@ import numpy as np
 
 from aceslam.errors import InputError, SequenceError
 from aceslam.io.camera import Intrinsics, RGBDFrame
-from aceslam.io.sequence import RGBDSequence
+from aceslam.io.sequence import LoadedSequence, RGBDSequence
 from aceslam.io.trajectory import Trajectory, associate, read_tum_trajectory, write_tum_trajectory
 
 logger = logging.getLogger(__name__)
@@ -103,7 +103,7 @@ def standard_tum_intrinsics(folder_name: str) -> Intrinsics | None:
     return Intrinsics(640, 480, fx, fy, cx, cy, dist)
 
 
-class TumSequence(RGBDSequence):
+class TumSequence(LoadedSequence):
     """An RGB-D sequence in TUM folder layout, decoded lazily frame by frame.
 
     ``timestamps_F`` are the colour timestamps (seconds, increasing) of the associated pairs.
@@ -182,18 +182,6 @@ class TumSequence(RGBDSequence):
         return gt
 
     # -- RGBDSequence ---------------------------------------------------------------------------
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return self._intrinsics
-
-    @property
-    def timestamps_F(self) -> np.ndarray:
-        return self._stamps
-
-    @property
-    def ground_truth(self) -> Trajectory | None:
-        return self._gt
-
     def frame(self, i: int) -> RGBDFrame:
         """Decode frame ``i``: RGB uint8 ``(H, W, 3)`` and depth float32 metres ``(H, W)``."""
         if not -len(self) <= i < len(self):

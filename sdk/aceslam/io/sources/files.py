@@ -15,7 +15,7 @@ import numpy as np
 
 from aceslam.errors import InputError, SequenceError
 from aceslam.io.camera import Intrinsics, RGBDFrame
-from aceslam.io.sequence import RGBDSequence
+from aceslam.io.sequence import LoadedSequence
 from aceslam.io.trajectory import Trajectory
 
 logger = logging.getLogger(__name__)
@@ -113,7 +113,7 @@ def require_file(path: Path, what: str) -> Path:
     return path
 
 
-class FileListSequence(RGBDSequence):
+class FileListSequence(LoadedSequence):
     """A sequence of per-frame colour and 16-bit depth PNG files, decoded on demand.
 
     Subclasses set ``_rgb_paths``, ``_depth_paths`` (one per frame), ``_stamps`` (seconds),
@@ -131,18 +131,6 @@ class FileListSequence(RGBDSequence):
     _invalid_depth: int | None = None
     _resize_rgb: bool = False
     depth_scale: float
-
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return self._intrinsics
-
-    @property
-    def timestamps_F(self) -> np.ndarray:
-        return self._stamps
-
-    @property
-    def ground_truth(self) -> Trajectory | None:
-        return self._gt
 
     def frame(self, i: int) -> RGBDFrame:
         """Decode frame ``i``: RGB uint8 ``(H, W, 3)`` and depth float32 metres ``(H, W)``."""

@@ -37,7 +37,7 @@ import numpy as np
 from aceslam.errors import InputError, SequenceError
 from aceslam.geometry import invert_pose, make_pose, quat_xyzw_to_matrix
 from aceslam.io.camera import Intrinsics, RGBDFrame
-from aceslam.io.sequence import RGBDSequence
+from aceslam.io.sequence import LoadedSequence
 from aceslam.io.sources.align import align_depth_to_color
 from aceslam.io.sources.files import check_index, check_max_frames
 from aceslam.io.trajectory import associate
@@ -80,7 +80,7 @@ def _transform_44(msg: Any) -> np.ndarray:
     return make_pose(quat_xyzw_to_matrix(np.array([q.x, q.y, q.z, q.w])), np.array([t.x, t.y, t.z]))
 
 
-class RealSenseBagSequence(RGBDSequence):
+class RealSenseBagSequence(LoadedSequence):
     """A RealSense ``.bag`` recording, decoded lazily (the bag stays open while in use; ``close()``).
 
     ``frame(i)`` returns colour at the colour resolution and depth registered to it (float32 metres).
@@ -188,14 +188,6 @@ class RealSenseBagSequence(RGBDSequence):
         raise SequenceError(f"{self.path}: message of {conn.topic} at {t_ns} ns vanished")
 
     # -- RGBDSequence ---------------------------------------------------------------------------
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return self._intrinsics
-
-    @property
-    def timestamps_F(self) -> np.ndarray:
-        return self._stamps
-
     @property
     def color_from_depth_44(self) -> np.ndarray:
         """The depth camera's pose in the colour camera (metres), as used for registration."""

@@ -39,7 +39,7 @@ import numpy as np
 from aceslam.errors import InputError, SequenceError
 from aceslam.geometry import quat_xyzw_to_matrix
 from aceslam.io.camera import Intrinsics, RGBDFrame
-from aceslam.io.sequence import RGBDSequence
+from aceslam.io.sequence import LoadedSequence
 from aceslam.io.sources.files import check_index, check_max_frames, decode_rgb
 from aceslam.io.trajectory import Trajectory
 
@@ -79,7 +79,7 @@ def _metadata_size(meta: dict[str, Any], w_key: str, h_key: str, path: Path) -> 
     return w, h
 
 
-class Record3dSequence(RGBDSequence):
+class Record3dSequence(LoadedSequence):
     """A Record3D ``.r3d`` export, decoded lazily from the archive (open while in use; ``close()``).
 
     ``max_frames`` keeps only the first frames. ``reference_trajectory``: ARKit's poses
@@ -179,14 +179,6 @@ class Record3dSequence(RGBDSequence):
         return Trajectory(self._stamps.copy(), world_from_arkit_F44 @ CV_FROM_ARKIT_CAM_44)
 
     # -- RGBDSequence ---------------------------------------------------------------------------
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return self._intrinsics
-
-    @property
-    def timestamps_F(self) -> np.ndarray:
-        return self._stamps
-
     @property
     def reference_trajectory(self) -> Trajectory | None:
         """ARKit's poses at the frame timestamps (not ground truth)."""
