@@ -57,6 +57,8 @@ def test_run_writes_every_output(small_tum, tmp_path, capsys):
     assert summary["map_bytes"] == (out / "map.acemap").stat().st_size
     assert summary["ate_rmse_m"] is not None and np.isfinite(summary["ate_rmse_m"])
     assert {"features", "relocalize", "map_step"} <= set(summary["ms"])
+    graph = summary["pose_graph"]  # the default finish: the keyframe pose graph, then the refit
+    assert graph["loop_edges"] > 0 and graph["error_after"] < graph["error_before"]
     moving = summary["moving_content"]
     assert 0.0 <= moving["crowded_frames"] <= 1.0 and 0.0 < moving["mean_static_share"] <= 1.0
     assert "ATE RMSE" in stdout
@@ -193,11 +195,15 @@ def test_demo_announces_its_frames_and_can_delete_them(tmp_path, capsys, monkeyp
 
 
 @pytest.mark.slow
-def test_holdout_frames_stay_out_of_slam_and_relocalize_against_the_map(small_tum, tmp_path, capsys):
+def test_holdout_frames_stay_out_of_slam_and_relocalize_against_the_map(small_tum, tmp_path, capsys, monkeypatch):
+    from aceslam.cli import app
     from aceslam.io.holdout import read_timestamps
     from aceslam.io.trajectory import read_tum_trajectory
     from aceslam.io.tum import TumSequence
 
+    # a shorter final refit (the default 4000 steps take most of a minute here; the map is 15 frames)
+    configure = app._config_from_args
+    monkeypatch.setattr(app, "_config_from_args", lambda args: configure(args).with_overrides(finalize={"steps": 500}))
     out = tmp_path / "out"
     args = ["run", "--tum", str(small_tum), "--out", str(out), "--mode", "offline", "--holdout-every", "4", "--no-progress"]
     code, stdout, _ = _run_cli(args, capsys)
