@@ -1,7 +1,8 @@
-"""open_sequence: each kind detected from what is on disk; unknown inputs and live names are errors."""
+"""open_sequence: each kind detected from what is on disk; unknown inputs and missing live packages are errors."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
@@ -50,6 +51,7 @@ def test_unknown_inputs_list_the_supported_kinds(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("name, package", [("realsense", "pyrealsense2"), ("record3d", "record3d")])
-def test_live_sources_say_what_they_need(name: str, package: str) -> None:
-    with pytest.raises(InputError, match=f"needs the {package} package"):
+def test_live_sources_say_what_they_need(name: str, package: str, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, package, None)  # the device package is not importable
+    with pytest.raises(InputError, match=f"needs the {package} package: pip install {package}"):
         open_sequence(name)

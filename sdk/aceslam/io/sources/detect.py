@@ -11,8 +11,9 @@ RealSense      a ``.bag`` file                                             :clas
 Record3D       an ``.r3d`` file                                            :class:`Record3dSequence`
 =============  ==========================================================  ======================
 
-The live sources ``realsense`` and ``record3d`` (a device on USB) are not readers of recordings;
-``open_sequence`` names the device packages they need.
+The live sources ``realsense`` and ``record3d`` (a device on USB) are captured, then processed:
+``open_sequence`` records ``max_frames`` frames (default 300) from the device into memory
+(:mod:`aceslam.io.sources.live`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from aceslam.errors import InputError, SequenceError
+from aceslam.errors import SequenceError
 from aceslam.io.sequence import RGBDSequence
 
 #: What ``open_sequence`` reads, for its error messages and the CLI's help.
@@ -62,13 +63,17 @@ def sequence_kind_hint() -> str:
 def open_sequence(spec: str | Path, max_frames: int | None = None) -> RGBDSequence:
     """Open the recorded RGB-D sequence at ``spec`` (a folder or file), detecting its kind.
 
-    ``max_frames`` keeps only the first frames. Raises InputError for a live-source name
-    (``realsense``, ``record3d``) and SequenceError for a path that is missing or of no supported
+    ``max_frames`` keeps only the first frames. A live-source name (``realsense``, ``record3d``,
+    when no file of that name exists) captures ``max_frames`` frames (default
+    :data:`~aceslam.io.sources.live.DEFAULT_LIVE_FRAMES`) from the device first; InputError when its
+    package or the device is missing. SequenceError for a path that is missing or of no supported
     kind (the message lists the kinds).
     """
     text = str(spec)
     if text.lower() in LIVE_SOURCES and not Path(text).exists():
-        raise InputError(f"{LIVE_SOURCES[text.lower()]}; it is not supported yet: record a .bag / .r3d file and pass its path")
+        from aceslam.io.sources.live import open_live
+
+        return open_live(text.lower(), max_frames)
     path = Path(spec)
     if not path.exists():
         raise SequenceError(f"input not found: {path}")
