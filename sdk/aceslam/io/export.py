@@ -75,16 +75,22 @@ def _frames_folder(run_dir: Path) -> Path:
     return run_dir / name
 
 
-def load_run_keyframes(run_dir: str | Path, frames: str | Path | None = None) -> RunKeyframes:
-    """Read ``RUN_DIR/trajectory.txt`` and match each keyframe to its frame of the run's input."""
-    from aceslam.io.sources import open_sequence
-
-    run_dir = Path(run_dir)
+def run_trajectory_path(run_dir: Path) -> Path:
+    """``RUN_DIR/trajectory.txt`` of a finished run's folder (InputError when either is missing)."""
     if not run_dir.is_dir():
         raise InputError(f"run folder not found: {run_dir}")
     traj_path = run_dir / "trajectory.txt"
     if not traj_path.is_file():
         raise InputError(f"{traj_path} not found (not a finished run's folder?)")
+    return traj_path
+
+
+def load_run_keyframes(run_dir: str | Path, frames: str | Path | None = None) -> RunKeyframes:
+    """Read ``RUN_DIR/trajectory.txt`` and match each keyframe to its frame of the run's input."""
+    from aceslam.io.sources import open_sequence
+
+    run_dir = Path(run_dir)
+    traj_path = run_trajectory_path(run_dir)
     traj = read_tum_trajectory(traj_path)
     if len(traj) == 0:
         raise InputError(f"{traj_path} has no keyframe poses")

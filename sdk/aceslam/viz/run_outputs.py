@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from aceslam.errors import InputError
+from aceslam.io.export import run_trajectory_path
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory, read_tum_trajectory
 from aceslam.viz.logger import RerunLogger
@@ -70,11 +71,7 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 def read_run_outputs(run_dir: str | Path) -> RunOutputs:
     """Read a run folder; ``trajectory.txt`` is required, the rest optional."""
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise InputError(f"run folder not found: {run_dir}")
-    traj_path = run_dir / "trajectory.txt"
-    if not traj_path.is_file():
-        raise InputError(f"{traj_path} not found (not a finished run's folder?)")
+    traj_path = run_trajectory_path(run_dir)
     online_path, ply_path, summary_path = (run_dir / n for n in ("online_trajectory.txt", "points.ply", "summary.json"))
     online = read_tum_trajectory(online_path) if online_path.is_file() else None
     if ply_path.is_file():
