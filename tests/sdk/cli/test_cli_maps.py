@@ -166,3 +166,16 @@ def test_inspect_into_a_closed_pipe_exits_quietly(tmp_path):
     finally:
         os.close(write_end)
     assert p.returncode == 141 and p.stderr == "", p.stderr
+
+
+def test_relocalize_frames_list_errors_are_one_line(keys_dir, tmp_path, capsys):
+    seq = write_tum_sequence(SyntheticSequence(preset("tiny")), tmp_path / "seq", max_frames=4)
+    m = _map_file(tmp_path / "m.acemap", keys_dir / "signing_key.pem")
+    base = ["relocalize", "--map", str(m), "--tum", str(seq), "--out", str(tmp_path / "o")]
+    base += ["--trusted", str(keys_dir / "signing_key.pub")]
+    (tmp_path / "junk.txt").write_text("0.0\nnot a stamp\n")
+    (tmp_path / "absent.txt").write_text("12345.0\n")
+    for frames, needle in [("junk.txt", "junk.txt:2"), ("absent.txt", "not frames of the sequence"), ("nope.txt", "cannot read")]:
+        assert main(base + ["--frames", str(tmp_path / frames)]) == 2
+        assert needle in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "o" / "summary.json").exists()  # nothing half-written
