@@ -50,11 +50,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def cmd_keys_create(args: argparse.Namespace) -> int:
     from .auth import create_key, parse_scopes
-    from .storage import Storage
+    from .storage import open_storage
 
     try:
         scopes = parse_scopes(args.scopes)
-        key = create_key(Storage(_settings(args).data_dir), args.tenant, scopes)
+        key = create_key(open_storage(_settings(args)), args.tenant, scopes)
     except ValueError as e:
         return _fail(str(e))
     print(key)
@@ -63,9 +63,9 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
 
 
 def cmd_keys_revoke(args: argparse.Namespace) -> int:
-    from .storage import Storage
+    from .storage import open_storage
 
-    n = Storage(_settings(args).data_dir).revoke_key(args.key[:10])
+    n = open_storage(_settings(args)).revoke_key(args.key[:10])
     if not n:
         return _fail("no such key")
     print(f"revoked {n} key(s)")

@@ -28,7 +28,7 @@ from .compute import LoadedMap, Localizer, MapCache, MapKey, Outcome
 from .errors import ProblemError
 from .metrics import Metrics
 from .settings import Settings
-from .storage import MapExistsError, MapRecord, Storage
+from .storage import MapExistsError, MapRecord, open_storage
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -68,7 +68,7 @@ class Services:
     def __init__(self, settings: Settings, metrics: Metrics) -> None:
         self.settings = settings
         self.metrics = metrics
-        self.storage = Storage(settings.data_dir)
+        self.storage = open_storage(settings)
         self.storage.recover()
         settings.trusted_dir.mkdir(parents=True, exist_ok=True)
         self.device = resolve_device(settings.device)

@@ -239,3 +239,8 @@ class Storage:
         if any(removed.values()):
             log.warning("startup recovery removed %(temp_files)d temp file(s), %(orphan_blobs)d orphan blob(s)", removed)
         return removed
+
+
+def open_storage(settings) -> Storage:
+    """The registry + blobs the settings select (one place, so every command and node agrees)."""
+    return Storage(settings.data_dir)
