@@ -222,6 +222,7 @@ class BackendConfig:
     inlier_threshold_m: float = 0.03  # RANSAC residual of an edge's matches, metres
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
     sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees
+    max_odometry_disagreement_m: float | None = None  # drop edges this far from the tracked relative pose (None = keep)
 
     def __post_init__(self) -> None:
         if self.sequential < 1 or self.loop_candidates < 0 or self.min_inliers < 3 or not 0 <= self.min_inlier_ratio <= 1:
@@ -251,12 +252,15 @@ class SlamConfig:
         False  # real time: the idle extraction thread prepares the next window (docs/design.md#real-time)
     )
     device: Device = "auto"  # "auto" = CUDA when present
+    cpu_threads: int | None = None  # torch threads offline and when finishing (None = the CPUs free when each starts)
     seed: int = 0  # head initialisation and every random draw of the run
     preset: str = "default"  # the preset this config came from (recorded in outputs)
 
     def __post_init__(self) -> None:
         _choice(self.mode, MODES, "mode")
         _choice(self.device, DEVICES, "device")
+        if self.cpu_threads is not None and self.cpu_threads < 1:
+            raise ConfigError(f"cpu_threads must be >= 1 or None, got {self.cpu_threads}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

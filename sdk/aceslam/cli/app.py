@@ -132,6 +132,13 @@ def _slam_args(p: argparse.ArgumentParser, out_help: str, out_default: Path | No
     p.add_argument(
         "--device", choices=("auto", "cpu", "cuda"), default="auto", help="where torch runs; auto = CUDA when available"
     )
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torch CPU threads offline and when finishing (default: the CPUs other programs leave free)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed of the SLAM run (demo: also of the synthetic scene)")
     p.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames (default: all)")
     p.add_argument(
@@ -214,7 +221,7 @@ def _config_from_args(args: argparse.Namespace) -> SlamConfig:
         feats["scale"] = args.feature_scale
     if args.ace_weights is not None:
         feats["ace_weights"] = str(args.ace_weights)
-    over: dict = {"features": feats, "device": args.device, "seed": args.seed}
+    over: dict = {"features": feats, "device": args.device, "seed": args.seed, "cpu_threads": args.threads}
     if args.head:
         over["head"] = {"kind": args.head}
     if args.mode:
@@ -281,6 +288,8 @@ def _check_counts(args: argparse.Namespace) -> None:
         raise InputError("--max-frames must be at least 1")
     if args.holdout_every is not None and args.holdout_every < 2:
         raise InputError(f"--holdout-every must be at least 2 (every K-th frame held out), got {args.holdout_every}")
+    if getattr(args, "threads", None) is not None and args.threads < 1:
+        raise InputError(f"--threads must be at least 1, got {args.threads}")
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from aceslam.config import SlamConfig
-from aceslam.device import resolve_device
+from aceslam.device import cpu_threads, resolve_device
 from aceslam.errors import SequenceError
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.io.sequence import RGBDSequence
@@ -120,17 +120,17 @@ def run_slam(
     extractor = build_extractor(config.features, device, timer)
     system = AceSlam(config, extractor.descriptor_dim, device, timer=timer, poses=poses)
     loop = SlamLoop(system, on_result)
-    # two cores: one for extraction, one for tracking/mapping; on CUDA the CPU work is light
-    all_threads = max(1, torch.get_num_threads())
-    threads = 1 if config.mode == "realtime" else all_threads
+    # real time: one core for extraction, one for tracking/mapping; offline: the CPUs free now
+    threads = 1 if config.mode == "realtime" else cpu_threads(config.cpu_threads)
+    log.info("%s run on %s with %d torch thread(s)", config.mode, device, threads)
     with _torch_threads(threads):
         if config.mode == "realtime":
             wall, replaced = _run_realtime(sequence, extractor, loop, progress)
         else:
             wall, replaced = _run_offline(sequence, extractor, loop, progress)
-    # after the stream nothing else runs: finalizing takes every thread (map step with 2 threads
-    # instead of 1 on this CPU, B = 256: grid 8 1.94 → 1.47 ms, grid 16 4.14 → 2.96 ms)
-    with _torch_threads(all_threads):
+    # after the stream nothing else of ours runs: finalizing takes every free CPU (map step with 2
+    # threads instead of 1 on this CPU, B = 256: grid 8 1.94 → 1.47 ms, grid 16 4.14 → 2.96 ms)
+    with _torch_threads(cpu_threads(config.cpu_threads)):
         done = loop.finish(before_finalize=True, finalize_progress=finalize_progress)
     return SlamRun(
         config=config,

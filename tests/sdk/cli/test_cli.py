@@ -132,6 +132,12 @@ def test_bad_max_frames(small_tum, tmp_path, capsys):
     _assert_one_line_error(code, err, "max-frames")
 
 
+def test_bad_threads(small_tum, tmp_path, capsys):
+    code, _, err = _run_cli(["run", "--tum", str(small_tum), "--out", str(tmp_path / "o"), "--threads", "0"], capsys)
+    _assert_one_line_error(code, err, "--threads")
+    assert not (tmp_path / "o").exists()
+
+
 def test_console_script_reports_errors_without_traceback(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "aceslam.cli", "run", "--tum", str(tmp_path / "missing"), "--out", str(tmp_path / "o")],
