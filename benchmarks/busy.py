@@ -69,11 +69,13 @@ def main() -> None:
     ap.add_argument("--realtime-frames", type=int, default=150, help="real-time frames per run (0 = skip)")
     ap.add_argument("--busy-s", type=float, default=900.0, help="upper bound of one competing load, seconds")
     args = ap.parse_args()
-    print(f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads by default")
+    print(
+        f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads by default"
+    )
     print("mode | threads | machine | s/frame | frames posed % | RT-factor | online ATE cm")
     with tempfile.TemporaryDirectory() as tmp:
         n = max(args.frames, args.realtime_frames)
-        seq = TumSequence(write_tum_sequence(SyntheticSequence(preset("demo", num_frames=n, seed=7)), Path(tmp) / "s"))
+        write_tum_sequence(SyntheticSequence(preset("demo", num_frames=n, seed=7)), Path(tmp) / "s")
         rows = [("offline", t, b) for t in (None, 2) for b in (None, args.busy_s)]
         if args.realtime_frames:
             rows += [("realtime", None, None), ("realtime", None, args.busy_s)]
