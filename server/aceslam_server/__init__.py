@@ -7,7 +7,10 @@ The wire protocol (binary requests, JSON models) is the light client's
     AceSlamServerError
     ├── ProblemError      (errors.py)    an HTTP refusal: status + stable code → problem+json
     ├── SessionFailure    (sessions.py)  ends a WebSocket session: error message, close 4000 + status
-    ├── MapExistsError    (storage.py)   the tenant already has this map id (answered 409 map_exists)
+    ├── MapExistsError    (storage/)     the tenant already has this map id (answered 409 map_exists)
+    ├── StorageError      (storage/)     the storage cannot be opened as configured (the CLI prints one line)
+    │   ├── StorageUnavailableError      the database cannot be reached (answered 503 storage_unavailable)
+    │   └── SchemaVersionError           the database's schema is newer than this code
     └── SettingsError     (cli.py)       a bad ACESLAM_* value (+ ValueError; the CLI prints one line)
 
 ``errors.py`` is the one place where failures become HTTP statuses: these, the SDK's

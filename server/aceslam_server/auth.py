@@ -16,7 +16,7 @@ from fastapi import Request
 from fastapi.requests import HTTPConnection
 
 from .errors import ProblemError
-from .storage import Storage
+from .storage import MapStore
 
 SCOPES = frozenset({"maps:write", "maps:read", "localize", "sessions"})
 KEY_PREFIX = "ak_"
@@ -45,7 +45,7 @@ def parse_scopes(text: str) -> frozenset[str]:
     return scopes
 
 
-def create_key(storage: Storage, tenant: str, scopes: frozenset[str]) -> str:
+def create_key(storage: MapStore, tenant: str, scopes: frozenset[str]) -> str:
     """Make a new API key for ``tenant`` (created when new) and return it; only its hash is stored."""
     if not tenant or len(tenant) > 128 or not tenant.isprintable():
         raise ValueError("tenant name must be 1-128 printable characters")
@@ -63,7 +63,7 @@ def _bearer(request: HTTPConnection) -> str:
     return token
 
 
-def authenticate(request: HTTPConnection, storage: Storage) -> Principal:
+def authenticate(request: HTTPConnection, storage: MapStore) -> Principal:
     record = storage.lookup_key(hash_key(_bearer(request)))
     if record is None:
         raise ProblemError(401, "unauthorized", "unknown or revoked API key", {"WWW-Authenticate": "Bearer"})

@@ -1,7 +1,9 @@
 """``aceslam-server``: serve, keys create / revoke, trust add.
 
 Settings come from ``ACESLAM_*`` environment variables; ``--data-dir`` overrides
-``ACESLAM_DATA_DIR``. Bad input exits 2 with a one-line ``error:`` message.
+``ACESLAM_DATA_DIR``. Every command opens the storage the same way (``storage.open_storage``):
+``ACESLAM_DATABASE_URL=postgresql://...`` points all of them at a shared PostgreSQL database.
+Bad input, an unreachable database or a newer schema exits 2 with a one-line ``error:`` message.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import sys
 from pathlib import Path
 
 from . import AceSlamServerError
+from .storage.base import StorageError
 
 
 class SettingsError(AceSlamServerError, ValueError):
@@ -43,7 +46,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
     app = create_app(settings)
-    # one process owns the data dir (storage.py); scale out with several data dirs / a serving engine
+    # SQLite: one process owns the data dir; with ACESLAM_DATABASE_URL every node shares the database
     uvicorn.run(app, host=args.host, port=args.port, log_level=settings.log_level.lower(), access_log=args.access_log)
     return 0
 
@@ -54,7 +57,11 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
 
     try:
         scopes = parse_scopes(args.scopes)
-        key = create_key(open_storage(_settings(args)), args.tenant, scopes)
+        storage = open_storage(_settings(args))
+        try:
+            key = create_key(storage, args.tenant, scopes)
+        finally:
+            storage.close()
     except ValueError as e:
         return _fail(str(e))
     print(key)
@@ -65,7 +72,11 @@ def cmd_keys_create(args: argparse.Namespace) -> int:
 def cmd_keys_revoke(args: argparse.Namespace) -> int:
     from .storage import open_storage
 
-    n = open_storage(_settings(args)).revoke_key(args.key[:10])
+    storage = open_storage(_settings(args))
+    try:
+        n = storage.revoke_key(args.key[:10])
+    finally:
+        storage.close()
     if not n:
         return _fail("no such key")
     print(f"revoked {n} key(s)")
@@ -73,18 +84,23 @@ def cmd_keys_revoke(args: argparse.Namespace) -> int:
 
 
 def cmd_trust_add(args: argparse.Namespace) -> int:
-    from aceslam.artifact import key_id, load_public_key
     from aceslam.errors import KeyFileError
-    from aceslam.fileio import atomic_write_bytes
+    from aceslam.fileio import read_bounded
+
+    from .storage import open_storage
+    from .storage.base import MAX_PEM_BYTES
 
     try:
-        pub = load_public_key(args.pub)
+        pem = read_bounded(args.pub, MAX_PEM_BYTES, "public key", KeyFileError)
+        storage = open_storage(_settings(args))
+        try:
+            kid = storage.add_trusted_key(pem)  # the file as given, byte for byte
+            where = storage.trusted_location()
+        finally:
+            storage.close()
     except KeyFileError as e:
-        return _fail(str(e))
-    kid = key_id(pub)
-    dest = _settings(args).trusted_dir / f"{kid}.pub"
-    atomic_write_bytes(dest, args.pub.read_bytes())  # the file as given, byte for byte
-    print(f"trusted signer {kid} ({dest})")
+        return _fail(str(e) if str(e).startswith("public key") else f"{args.pub}: {e}")
+    print(f"trusted signer {kid} ({where})")
     return 0
 
 
@@ -151,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except SettingsError as e:
+    except (SettingsError, StorageError) as e:
         return _fail(str(e))
     except OSError as e:
         return _fail(str(e))

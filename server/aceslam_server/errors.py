@@ -2,7 +2,8 @@
 
 The one place where failures become HTTP statuses: :class:`ProblemError` (raised by the server
 itself), the SDK's :class:`~aceslam.errors.AceSlamError` tree (by class, most specific first),
-the wire decoder's :class:`~aceslam_client.errors.WireError` (by code), FastAPI's request
+the wire decoder's :class:`~aceslam_client.errors.WireError` (by code), an unreachable database
+(:class:`~.storage.StorageUnavailableError` → 503 ``storage_unavailable``), FastAPI's request
 validation errors, Starlette's HTTP errors (unknown route, wrong method) and, last, a catch-all
 that logs the traceback server-side and answers a bare 500 ``internal_error``.
 """
@@ -21,6 +22,7 @@ from aceslam import errors as sdk
 from aceslam_client.protocol import WireError
 
 from . import AceSlamServerError
+from .storage.base import StorageUnavailableError
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +110,11 @@ def install_handlers(app: FastAPI) -> None:
             log.error("server-side failure %s: %s", exc.code, exc)
             return problem(status, exc.code, "the server could not complete the request")
         return problem(status, exc.code, str(exc))
+
+    @app.exception_handler(StorageUnavailableError)
+    async def _storage(_: Request, exc: StorageUnavailableError) -> JSONResponse:
+        log.error("storage unavailable: %s", exc)  # the message names host:port/db, never credentials
+        return problem(503, "storage_unavailable", "the map database cannot be reached; retry later", {"Retry-After": "5"})
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:

@@ -17,18 +17,20 @@ import anyio
 import anyio.to_thread
 import torch
 
-from aceslam.artifact import MapArtifact, load_trusted_keys, parse
+from aceslam.artifact import MapArtifact, parse
 from aceslam.device import resolve_device
+from aceslam.errors import AceSlamError
 from aceslam_client.protocol.models import LocalizeResponse, MapInfo, Timings, pose_fields
-from aceslam_client.protocol.wire import KIND_RGBD, decode_query
+from aceslam_client.protocol.wire import KIND_RGBD, Query, decode_query
 
+from . import AceSlamServerError
 from .auth import Principal
 from .batching import HeadBatcher
 from .compute import LoadedMap, Localizer, MapCache, MapKey, Outcome
 from .errors import ProblemError
 from .metrics import Metrics
 from .settings import Settings
-from .storage import MapExistsError, MapRecord, open_storage
+from .storage import MapExistsError, MapRecord, MapStore, open_storage
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -62,6 +64,20 @@ def _not_found(map_id: str) -> ProblemError:
     return ProblemError(404, "map_not_found", f"no map {map_id!r} for this tenant")
 
 
+def load_map(storage: MapStore, key: MapKey, trusted_keys: Callable[[], dict], device: torch.device) -> LoadedMap:
+    """Read a map's blob and verify it again (a blob changed at rest is refused); 404 when gone.
+
+    The one loader of the local cache and of the Ray engine's ``Localizer`` replicas.
+    """
+    tenant_id, map_id = key
+    record = storage.get_map(tenant_id, map_id)
+    if record is None:
+        raise _not_found(map_id)
+    artifact = parse(storage.read_blob(record), trusted_keys())
+    head = artifact.to_head(device).eval()
+    return LoadedMap(key, artifact, head, device)
+
+
 class Services:
     """Everything a request handler needs: storage, map cache, localizer, metrics, limits."""
 
@@ -70,7 +86,6 @@ class Services:
         self.metrics = metrics
         self.storage = open_storage(settings)
         self.storage.recover()
-        settings.trusted_dir.mkdir(parents=True, exist_ok=True)
         self.device = resolve_device(settings.device)
         self.localizer = Localizer(settings, self.device)
         self.cache = MapCache(settings.cache_size, self._load_map, metrics)
@@ -91,18 +106,12 @@ class Services:
         return await anyio.to_thread.run_sync(fn, limiter=self.compute_limiter)
 
     def trusted_keys(self) -> dict:
-        """Signer keys trusted now (re-read each time, so ``trust add`` needs no restart)."""
-        return load_trusted_keys(self.settings.trusted_dir)
+        """Signer keys trusted now, from the storage (re-read each time, so ``trust add`` needs no restart)."""
+        return self.storage.trusted_keys()
 
     def _load_map(self, key: MapKey) -> LoadedMap:
         """Cache loader: read the blob and verify it again (a blob changed on disk is refused)."""
-        tenant_id, map_id = key
-        record = self.storage.get_map(tenant_id, map_id)
-        if record is None:
-            raise _not_found(map_id)
-        artifact = parse(self.storage.read_blob(record), self.trusted_keys())
-        head = artifact.to_head(self.device).eval()
-        return LoadedMap(key, artifact, head, self.device)
+        return load_map(self.storage, key, self.trusted_keys, self.device)
 
     async def _record(self, principal: Principal, map_id: str) -> MapRecord:
         record = await self._io(self.storage.get_map, principal.tenant_id, map_id)
@@ -153,16 +162,18 @@ class Services:
                 f"{query.descriptor_dim}-d descriptors sent, map {map_id} was built from {dim}-d "
                 f"{record.info['extractor']['id']} descriptors",
             )
-        key = (principal.tenant_id, map_id)
-        if self.batcher is None:
-            outcome = await self._compute(lambda: self.localizer.localize(self.cache.get(key), query))
-        else:
-            outcome = await self._localize_batched(key, query)
+        outcome = await self._outcome((principal.tenant_id, map_id), record, query)
         kind = "rgbd" if query.kind == KIND_RGBD else "rgb"
         total_ms = (time.perf_counter() - started) * 1000
         self.metrics.localize_seconds.labels(kind).observe(time.perf_counter() - t0)
         self.metrics.localize_results.labels(kind, str(outcome.success).lower()).inc()
         return self._response(map_id, outcome, decode_ms, total_ms)
+
+    async def _outcome(self, key: MapKey, record: MapRecord, query: Query) -> Outcome:
+        """The pose of a checked query on this process's cache (``ray_engine`` overrides this)."""
+        if self.batcher is None:
+            return await self._compute(lambda: self.localizer.localize(self.cache.get(key), query))
+        return await self._localize_batched(key, query)
 
     async def _localize_batched(self, key: MapKey, query) -> Outcome:
         lm, prepared = await self._compute(lambda: (self.cache.get(key), self.localizer.prepare(query)))
@@ -184,8 +195,15 @@ class Services:
 
     # --- readiness ----------------------------------------------------------------------------
 
+    def _trusted_keys_readable(self) -> bool:
+        try:
+            self.storage.trusted_keys()
+            return True
+        except (AceSlamError, AceSlamServerError, OSError):
+            return False
+
     def readiness(self) -> dict[str, bool]:
-        checks = {"storage": self.storage.check(), "trusted_keys": self.settings.trusted_dir.is_dir()}
+        checks = {"storage": self.storage.check(), "trusted_keys": self._trusted_keys_readable()}
         try:
             torch.zeros(1, device=self.device)
             checks["compute"] = True

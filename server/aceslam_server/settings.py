@@ -1,7 +1,8 @@
 """Server settings: environment variables with the prefix ``ACESLAM_`` (pydantic-settings), frozen.
 
 ``ACESLAM_DATA_DIR`` holds everything the server writes (SQLite registry, map blobs, the default
-trusted-key folder). Limits default to the issue's contract: map upload ≤ 32 MB, query ≤ 4 MB,
+trusted-key folder), unless ``ACESLAM_DATABASE_URL=postgresql://...`` puts all of it in a
+PostgreSQL database that several nodes share (storage/postgres.py, docs/deploy.md). Limits default to the issue's contract: map upload ≤ 32 MB, query ≤ 4 MB,
 N ≤ 16384 features.
 """
 
@@ -10,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from aceslam.config import QUERY_REFINE_ITERATIONS
@@ -25,6 +26,9 @@ class Settings(BaseSettings):
 
     data_dir: Path = Field(default=Path("./aceslam-data"), description="registry, blobs, trusted keys")
     trusted_keys: Path | None = Field(default=None, description="folder of signer .pub files (default DATA_DIR/trusted)")
+    # shared state (tenants, keys, maps + blobs, trusted signers) in PostgreSQL; None = SQLite in DATA_DIR
+    database_url: str | None = Field(default=None, description="postgresql://user@host:port/dbname, or None")
+    database_pool_size: int = Field(default=8, ge=1, le=256, description="PostgreSQL connections per process")
     device: Literal["auto", "cpu", "cuda"] = "auto"
     cache_size: int = Field(default=8, ge=1, le=1024, description="loaded maps kept in the LRU cache")
     max_upload_bytes: int = Field(default=32 * MB, ge=1024)
@@ -54,6 +58,13 @@ class Settings(BaseSettings):
     session_max_frames: int = Field(default=108000, ge=1, description="frames per session (1 h at 30 Hz)")
     session_preset: str | None = Field(default=None, description="SDK preset of sessions; None = hardware default")
     log_level: str = "INFO"
+
+    @field_validator("database_url")
+    @classmethod
+    def _postgres_url(cls, v: str | None) -> str | None:
+        if v and not v.startswith(("postgresql://", "postgres://")):
+            raise ValueError("must be a postgresql:// URL (unset it for the embedded SQLite registry)")
+        return v or None
 
     @property
     def trusted_dir(self) -> Path:

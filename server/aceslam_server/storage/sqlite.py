@@ -1,9 +1,10 @@
-"""Durable state: the SQLite registry (tenants, API keys, maps) and the map blob folder.
+"""The embedded backend: the SQLite registry (tenants, API keys, maps) and the map blob folder.
 
 Layout under ``DATA_DIR``::
 
-    registry.sqlite3 (+ -wal, -shm)     SQLite in WAL mode
+    registry.sqlite3 (+ -wal, -shm)     SQLite in WAL mode, schema version in PRAGMA user_version
     maps/<tenant_id>/<map_id>.acemap    verified artifacts, exactly as uploaded
+    trusted/<key_id>.pub                trusted signer keys (or ACESLAM_TRUSTED_KEYS), re-read per use
 
 Crash safety: a blob is written to a temp file in its final folder, fsynced, renamed, and the
 folder fsynced; only then is its row inserted (the commit comes last). A crash at any point leaves
@@ -22,13 +23,12 @@ import sqlite3
 import threading
 import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 
+from aceslam.artifact import load_trusted_keys
 from aceslam.fileio import atomic_write_bytes
 
-from . import AceSlamServerError
+from .base import KeyRecord, MapExistsError, MapRecord, SchemaVersionError, public_key_from_pem, utc_now
 
 log = logging.getLogger(__name__)
 
@@ -61,46 +61,38 @@ CREATE TABLE IF NOT EXISTS maps (
 """
 
 
-def utc_now() -> str:
-    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-@dataclass(frozen=True)
-class MapRecord:
-    """A registered map: its row, with ``info`` the JSON-able metadata of the artifact header."""
-
-    tenant_id: int
-    map_id: str
-    size_bytes: int
-    sha256: str
-    uploaded_utc: str
-    info: dict
-
-
-@dataclass(frozen=True)
-class KeyRecord:
-    tenant_id: int
-    tenant: str
-    scopes: frozenset[str]
-
-
-class MapExistsError(AceSlamServerError):
-    """The tenant already has a map with this id."""
+#: the schema this code writes (PRAGMA user_version; 0 = a registry made before versioning, same tables)
+SCHEMA_VERSION = 1
 
 
 class Storage:
-    """Registry + blob folder of one data dir; thread-safe (one SQLite connection per call)."""
+    """Registry + blob folder of one data dir; thread-safe (one SQLite connection per call).
 
-    def __init__(self, data_dir: Path) -> None:
+    ``trusted_dir`` (default ``DATA_DIR/trusted``) is the folder of trusted signer ``.pub`` files.
+    Raises :class:`SchemaVersionError` when the registry was written by a newer version.
+    """
+
+    def __init__(self, data_dir: Path, trusted_dir: Path | None = None) -> None:
         self.data_dir = Path(data_dir)
         self.maps_dir = self.data_dir / "maps"
         self.db_path = self.data_dir / "registry.sqlite3"
+        self.trusted_dir = Path(trusted_dir) if trusted_dir is not None else self.data_dir / "trusted"
         self._upload_lock = threading.Lock()
         self.data_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
         self.maps_dir.mkdir(exist_ok=True, mode=0o700)
+        self.trusted_dir.mkdir(parents=True, exist_ok=True)
         with self._connect() as db:
             db.execute("PRAGMA journal_mode=WAL")
+            version = int(db.execute("PRAGMA user_version").fetchone()[0])
+            if version > SCHEMA_VERSION:
+                raise SchemaVersionError(
+                    f"registry {self.db_path} has schema version {version}; this server knows up to {SCHEMA_VERSION} (upgrade it)"
+                )
             db.executescript(_SCHEMA)
+            db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+
+    def close(self) -> None:
+        """Nothing to release: every call opens and closes its own connection."""
 
     @contextlib.contextmanager
     def _connect(self) -> Iterator[sqlite3.Connection]:
@@ -121,9 +113,24 @@ class Storage:
         try:
             with self._connect() as db:
                 db.execute("SELECT 1").fetchone()
-            return os.access(self.maps_dir, os.W_OK)
+            return os.access(self.maps_dir, os.W_OK) and self.trusted_dir.is_dir()
         except sqlite3.Error:
             return False
+
+    # --- trusted signer keys ------------------------------------------------------------------
+
+    def trusted_keys(self) -> dict:
+        """Every ``*.pub`` in the trusted folder, re-read each call (``trust add`` needs no restart)."""
+        return load_trusted_keys(self.trusted_dir)
+
+    def add_trusted_key(self, pem: bytes) -> str:
+        """Write ``trusted/<key_id>.pub`` (atomically, the bytes as given); returns the key id."""
+        kid, _ = public_key_from_pem(pem, "the public key")
+        atomic_write_bytes(self.trusted_dir / f"{kid}.pub", pem)
+        return kid
+
+    def trusted_location(self) -> str:
+        return str(self.trusted_dir)
 
     # --- tenants and keys ---------------------------------------------------------------------
 
@@ -239,8 +246,3 @@ class Storage:
         if any(removed.values()):
             log.warning("startup recovery removed %(temp_files)d temp file(s), %(orphan_blobs)d orphan blob(s)", removed)
         return removed
-
-
-def open_storage(settings) -> Storage:
-    """The registry + blobs the settings select (one place, so every command and node agrees)."""
-    return Storage(settings.data_dir)
