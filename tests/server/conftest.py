@@ -1,7 +1,11 @@
 """Fixtures for the server tests: signing keys, a trained map of a short synthetic sequence (built
-once per session), and an app with three API keys (two tenants)."""
+once per session), a throwaway PostgreSQL server (one per session, a fresh database per test), and
+an app with three API keys (two tenants) on each storage backend: ``env`` and ``env_factory`` run
+every test that uses them twice, on SQLite (``[sqlite]``) and on PostgreSQL (``[postgres]``)."""
 
 from __future__ import annotations
+
+import os
 
 import pytest
 
@@ -10,6 +14,47 @@ from aceslam.config import SlamConfig
 from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.slam.runner import run_slam
 from server_helpers import Env, EveryOther, Signer, TrainedMap, _signer, make_env
+
+BACKENDS = ["sqlite", "postgres"]
+_TEMPLATE_DB = "aceslam_template"
+
+
+@pytest.fixture(scope="session")
+def pg_server():
+    """A throwaway PostgreSQL server (tests/server/pg.py) with a template database holding the schema.
+
+    Skipped when no PostgreSQL binaries are found, failed instead when ACESLAM_REQUIRE_POSTGRES=1
+    (.ci/run sets it, so a missing install step cannot pass as skips).
+    """
+    from pg import PgUnavailable, start_pg
+
+    try:
+        import psycopg  # noqa: F401
+
+        server = start_pg()
+    except (PgUnavailable, ImportError) as e:
+        reason = f"PostgreSQL tests need a server and psycopg: {e}"
+        if os.environ.get("ACESLAM_REQUIRE_POSTGRES") == "1":
+            pytest.fail(reason)
+        pytest.skip(reason)
+    from aceslam_server.storage.postgres import PostgresStorage
+
+    server.admin(f"CREATE DATABASE {_TEMPLATE_DB}")
+    PostgresStorage(server.url(_TEMPLATE_DB), pooled=False).close()  # schema once; copied per test
+    yield server
+    server.stop()
+
+
+@pytest.fixture()
+def pg_url(pg_server) -> str:
+    """A fresh database (a copy of the schema template) for this test alone."""
+    return pg_server.new_database(template=_TEMPLATE_DB)
+
+
+@pytest.fixture(params=BACKENDS)
+def backend(request) -> str | None:
+    """The storage backend of this test run: None (SQLite in the data dir) or a PostgreSQL URL."""
+    return request.getfixturevalue("pg_url") if request.param == "postgres" else None
 
 
 @pytest.fixture(scope="session")
@@ -35,19 +80,21 @@ def trained_map(signer) -> TrainedMap:
 
 
 @pytest.fixture()
-def env(tmp_path, signer) -> Env:
-    e = make_env(tmp_path, signer)
+def env(tmp_path, signer, backend) -> Env:
+    e = make_env(tmp_path, signer, database_url=backend)
     yield e
     e.close()
 
 
 @pytest.fixture()
-def env_factory(tmp_path, signer):
-    """``env_factory(name, **settings)`` → an :class:`Env` on its own data dir; all closed after the test."""
+def env_factory(tmp_path, signer, backend, request):
+    """``env_factory(name, **settings)`` → an :class:`Env` on its own data dir (and, on PostgreSQL,
+    its own database); all closed after the test."""
     made: list[Env] = []
 
     def factory(name: str = "custom", **overrides) -> Env:
-        made.append(make_env(tmp_path / name, signer, **overrides))
+        url = request.getfixturevalue("pg_server").new_database(template=_TEMPLATE_DB) if backend else None
+        made.append(make_env(tmp_path / name, signer, database_url=url, **overrides))
         return made[-1]
 
     yield factory

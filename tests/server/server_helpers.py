@@ -90,29 +90,39 @@ def random_query_arrays(n: int, d: int = 64, seed: int = 0) -> tuple[np.ndarray,
 
 @dataclass
 class Env:
-    """An app on a fresh data dir with keys: ``a`` (tenant A, all scopes), ``a_read`` (A, maps:read
-    only), ``b`` (tenant B, all scopes)."""
+    """An app on a fresh data dir (or PostgreSQL database) with keys: ``a`` (tenant A, all scopes),
+    ``a_read`` (A, maps:read only), ``b`` (tenant B, all scopes)."""
 
     client: TestClient
     settings: Settings
     keys: dict[str, str]
 
+    @property
+    def storage(self):
+        return self.client.app.state.services.storage
+
     def h(self, who: str = "a") -> dict[str, str]:
         return {"Authorization": f"Bearer {self.keys[who]}"}
 
+    def trust(self, pub_path: Path) -> str:
+        """Trust a signer the way ``aceslam-server trust add`` does (the folder, or the database)."""
+        return self.storage.add_trusted_key(pub_path.read_bytes())
+
     def close(self) -> None:
         self.client.__exit__(None, None, None)
+        self.storage.close()
 
     def upload(self, data: bytes, who: str = "a"):
         return self.client.post("/v1/maps", content=data, headers={**self.h(who), "Content-Type": "application/octet-stream"})
 
 
-def make_env(tmp_path: Path, signer: Signer, **overrides) -> Env:
+def make_env(tmp_path: Path, signer: Signer, database_url: str | None = None, **overrides) -> Env:
+    """An :class:`Env`; ``database_url`` (a ``postgresql://`` URL) selects the PostgreSQL backend."""
     data_dir = tmp_path / "data"
-    settings = Settings(data_dir=data_dir, device="cpu", **overrides)
+    settings = Settings(data_dir=data_dir, device="cpu", database_url=database_url, **overrides)
     app = create_app(settings)
-    (settings.trusted_dir / "signer.pub").write_bytes(signer.pub_path.read_bytes())
     storage = app.state.services.storage
+    storage.add_trusted_key(signer.pub_path.read_bytes())
     keys = {
         "a": create_key(storage, "tenant-a", ALL_SCOPES),
         "a_read": create_key(storage, "tenant-a", frozenset({"maps:read"})),

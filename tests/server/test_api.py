@@ -107,7 +107,7 @@ def test_bad_uploads(env, signer, other_signer, tiny):
 def test_untrusted_signer_becomes_trusted_without_restart(env, other_signer):
     data = tiny_map(other_signer.private_key, seed=1)
     _problem(env.upload(data), 422, "artifact_unknown_signer")
-    (env.settings.trusted_dir / "other.pub").write_bytes(other_signer.pub_path.read_bytes())
+    env.trust(other_signer.pub_path)
     assert env.upload(data).status_code == 201
 
 

@@ -25,7 +25,6 @@ import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
-from aceslam.artifact import load_trusted_keys
 from aceslam.fileio import atomic_write_bytes
 
 from .base import KeyRecord, MapExistsError, MapRecord, SchemaVersionError, public_key_from_pem, utc_now
@@ -121,6 +120,8 @@ class Storage:
 
     def trusted_keys(self) -> dict:
         """Every ``*.pub`` in the trusted folder, re-read each call (``trust add`` needs no restart)."""
+        from aceslam.artifact import load_trusted_keys  # here: importing it imports torch
+
         return load_trusted_keys(self.trusted_dir)
 
     def add_trusted_key(self, pem: bytes) -> str:
