@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 from fastapi import FastAPI
 
@@ -16,8 +17,12 @@ from .settings import Settings
 log = logging.getLogger(__name__)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """A ready-to-serve app. Opens (and recovers) the data dir now, so TestClient needs no lifespan."""
+def create_app(settings: Settings | None = None, services: Callable[[Settings, Metrics], Services] = Services) -> FastAPI:
+    """A ready-to-serve app. Opens (and recovers) the data dir now, so TestClient needs no lifespan.
+
+    ``services`` builds the use cases: :class:`Services` computes poses in this process; the Ray
+    engine's ingress passes one that sends them to its ``Localizer`` deployment (``ray_engine.py``).
+    """
     settings = settings or Settings()
     metrics = Metrics()
     app = FastAPI(
@@ -27,7 +32,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = metrics
-    app.state.services = Services(settings, metrics)
+    app.state.services = services(settings, metrics)
     install_handlers(app)
     app.include_router(router)
     app.include_router(ops_router)

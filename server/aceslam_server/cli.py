@@ -45,6 +45,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if settings.torch_threads:
         torch.set_num_threads(settings.torch_threads)
+    if args.engine == "ray":
+        try:
+            from .ray_engine import serve_forever
+        except ImportError:
+            return _fail("--engine ray needs Ray Serve: install the scale extra (scripts/install.sh dev,server,client,scale)")
+        serve_forever(settings, args.host, args.port)
+        return 0
     app = create_app(settings)
     # SQLite: one process owns the data dir; with ACESLAM_DATABASE_URL every node shares the database
     uvicorn.run(app, host=args.host, port=args.port, log_level=settings.log_level.lower(), access_log=args.access_log)
@@ -133,6 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--port", type=int, default=8000, help="TCP port to listen on (default: 8000)")
     s.add_argument("--access-log", action="store_true", help="log one line per request (paths only, never bodies)")
+    s.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="local: this one process (default); ray: Ray Serve, localization in Localizer replicas "
+        "(ACESLAM_RAY_* settings, docs/deploy.md; needs the scale extra)",
+    )
     s.set_defaults(func=cmd_serve)
 
     keys = sub.add_parser("keys", help="API keys").add_subparsers(dest="keys_command", required=True, metavar="COMMAND")

@@ -58,6 +58,27 @@ class Settings(BaseSettings):
     session_max_frames: int = Field(default=108000, ge=1, description="frames per session (1 h at 30 Hz)")
     session_preset: str | None = Field(default=None, description="SDK preset of sessions; None = hardware default")
     log_level: str = "INFO"
+    # Ray Serve engine (`serve --engine ray`, ray_engine.py; docs/deploy.md)
+    # the Ray cluster to join ("auto" = the one `ray start` runs here); None starts one in-process
+    ray_address: str | None = None
+    # Localizer replicas: autoscaling bounds and the start count between them
+    ray_min_replicas: int = Field(default=1, ge=1, le=1024)
+    ray_max_replicas: int = Field(default=2, ge=1, le=1024)
+    ray_initial_replicas: int | None = Field(default=None, ge=1, le=1024)
+    # queries in flight per Localizer replica the autoscaler aims at
+    ray_target_ongoing_requests: float = Field(default=2.0, gt=0.0, le=1000.0)
+    # maps each Localizer replica keeps loaded (@serve.multiplexed LRU); queries route to holders
+    ray_max_maps_per_replica: int = Field(default=8, ge=1, le=1024)
+    # CPUs reserved per Localizer replica (Ray also sets its OMP/torch threads from this)
+    ray_replica_cpus: float = Field(default=1.0, ge=0.0, le=256.0)
+    # GPUs per Localizer replica, used when the cluster has GPUs and ACESLAM_DEVICE is not cpu
+    ray_replica_gpus: float = Field(default=1.0, ge=0.0, le=16.0)
+    # replicas of the HTTP ingress (auth, uploads, listing, sessions); 1 with SQLite
+    ray_ingress_replicas: int = Field(default=1, ge=1, le=64)
+    # a query whose replica died is sent once more per retry (localize is read-only), then 503
+    ray_localize_retries: int = Field(default=1, ge=0, le=5)
+    # a query not answered by the Localizer deployment in this many seconds is a 503
+    ray_localize_timeout_s: float = Field(default=30.0, gt=0.0, le=600.0)
 
     @field_validator("database_url")
     @classmethod

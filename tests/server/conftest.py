@@ -1,7 +1,8 @@
 """Fixtures for the server tests: signing keys, a trained map of a short synthetic sequence (built
 once per session), a throwaway PostgreSQL server (one per session, a fresh database per test), and
 an app with three API keys (two tenants) on each storage backend: ``env`` and ``env_factory`` run
-every test that uses them twice, on SQLite (``[sqlite]``) and on PostgreSQL (``[postgres]``)."""
+every test that uses them twice, on SQLite (``[sqlite]``) and on PostgreSQL (``[postgres]``), and
+``env`` tests once more on the Ray Serve engine (``[ray]``, one local Ray cluster per session)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,8 @@ from aceslam.slam.runner import run_slam
 from server_helpers import Env, EveryOther, Signer, TrainedMap, _signer, make_env
 
 BACKENDS = ["sqlite", "postgres"]
+# an `env` test runs on the local engine on each backend, and on the Ray Serve engine over real HTTP
+ENV_KINDS = ["sqlite", "postgres", "ray"]
 _TEMPLATE_DB = "aceslam_template"
 
 
@@ -79,9 +82,49 @@ def trained_map(signer) -> TrainedMap:
     return TrainedMap(seq, art, serialize(art, signer.private_key), ex, held_out, seq.frame(1))
 
 
+def pytest_generate_tests(metafunc):
+    """``env`` tests run on each of ENV_KINDS; ``@pytest.mark.local_only`` ones (in-process internals) not on Ray."""
+    if "env" in metafunc.fixturenames:
+        local_only = metafunc.definition.get_closest_marker("local_only") is not None
+        metafunc.parametrize("env_kind", [k for k in ENV_KINDS if not (local_only and k == "ray")])
+
+
+def pytest_collection_modifyitems(items):
+    # the tests on the Ray cluster last: it starts once, at the first of them, and ends with the
+    # session, never idling beside other tests
+    def on_ray(item) -> bool:
+        callspec = getattr(item, "callspec", None)
+        return "ray_serve" in getattr(item, "fixturenames", ()) or (
+            callspec is not None and callspec.params.get("env_kind") == "ray"
+        )
+
+    items.sort(key=on_ray)
+
+
+@pytest.fixture(scope="session")
+def ray_serve(request, tmp_path_factory, signer):
+    """The Ray Serve engine on a local Ray cluster (tests/server/ray_helpers.py), one per session:
+    on PostgreSQL when there is one, else SQLite. Skipped when Ray is not installed."""
+    pytest.importorskip("ray.serve", reason="the Ray engine tests need the scale extra (ray[serve])")
+    from ray_helpers import start_ray_serve, stop_ray_serve
+
+    try:
+        url = request.getfixturevalue("pg_server").new_database(template=_TEMPLATE_DB)
+    except pytest.skip.Exception:
+        url = None  # no PostgreSQL here: the deployment's replicas share one SQLite data dir
+    served = start_ray_serve(tmp_path_factory.mktemp("ray") / "data", signer, database_url=url)
+    yield served
+    stop_ray_serve()
+
+
 @pytest.fixture()
-def env(tmp_path, signer, backend) -> Env:
-    e = make_env(tmp_path, signer, database_url=backend)
+def env(request, tmp_path, signer, env_kind) -> Env:
+    """The app of one ENV_KINDS entry, with keys ``a``, ``a_read`` (tenant A), ``b`` (tenant B)."""
+    if env_kind == "ray":
+        e: Env = request.getfixturevalue("ray_serve").env()
+    else:
+        url = request.getfixturevalue("pg_url") if env_kind == "postgres" else None
+        e = make_env(tmp_path, signer, database_url=url)
     yield e
     e.close()
 

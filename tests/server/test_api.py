@@ -181,6 +181,7 @@ def test_validation_and_routing_errors_are_problem_json(env):
     _problem(env.client.put("/v1/maps", headers=env.h()), 405, "method_not_allowed")
 
 
+@pytest.mark.local_only  # exact counts of one app's requests (the Ray ingress counts every test's)
 def test_metrics_count_routes_without_map_ids_or_tenants(env, tiny):
     map_id = _map_id(env, tiny)
     desc, pts = random_query_arrays(100)
