@@ -29,6 +29,7 @@ class Settings(BaseSettings):
     # shared state (tenants, keys, maps + blobs, trusted signers) in PostgreSQL; None = SQLite in DATA_DIR
     database_url: str | None = Field(default=None, description="postgresql://user@host:port/dbname, or None")
     database_pool_size: int = Field(default=8, ge=1, le=256, description="PostgreSQL connections per process")
+    database_timeout_s: float = Field(default=10.0, gt=0.0, le=300.0, description="seconds to wait for a connection")
     device: Literal["auto", "cpu", "cuda"] = "auto"
     cache_size: int = Field(default=8, ge=1, le=1024, description="loaded maps kept in the LRU cache")
     max_upload_bytes: int = Field(default=32 * MB, ge=1024)

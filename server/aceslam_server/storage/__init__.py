@@ -64,4 +64,4 @@ def open_storage(settings: Settings) -> MapStore:
         raise StorageError(
             "ACESLAM_DATABASE_URL needs psycopg: install the scale extra (scripts/install.sh dev,server,client,scale)"
         ) from None
-    return PostgresStorage(url, pool_size=settings.database_pool_size)
+    return PostgresStorage(url, pool_size=settings.database_pool_size, connect_timeout_s=settings.database_timeout_s)
