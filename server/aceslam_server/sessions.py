@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
-import os
 import threading
 import uuid
 from collections.abc import Iterator, MutableMapping
@@ -34,7 +33,6 @@ from aceslam.artifact import (
     PRIVATE_KEY_NAME,
     build_artifact,
     generate_keypair,
-    key_id,
     load_private_key,
     public_key_pem,
     serialize,
@@ -131,15 +129,9 @@ class SessionManager:
             return self._key
 
     def _trust(self, key) -> None:
-        folder = self.settings.trusted_dir
-        dest = folder / f"{key_id(key)}.pub"
-        if dest.exists():
-            return
-        folder.mkdir(parents=True, exist_ok=True)
-        tmp = folder / f".{dest.name}.{uuid.uuid4().hex}.tmp"
-        tmp.write_bytes(public_key_pem(key))
-        os.replace(tmp, dest)
-        log.info("trusting the server's own session signing key %s", key_id(key))
+        # through the storage: the trusted folder (SQLite) or the trusted_signers table every node reads
+        kid = self.services.storage.add_trusted_key(public_key_pem(key))
+        log.info("trusting the server's own session signing key %s", kid)
 
 
 def _check_extractor(start: StartMessage) -> str:

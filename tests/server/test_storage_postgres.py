@@ -257,3 +257,17 @@ def test_sigkill_mid_upload_loses_no_acknowledged_map(tmp_path, signer, backend)
     )
     assert r.acknowledged >= 3 and r.in_flight_at_kill >= 1, r
     assert r.acknowledged_lost == 0 and r.half_maps_visible == 0, r.problems
+
+
+def test_session_signing_key_is_trusted_through_the_storage(tmp_path, signer, backend):
+    """The server's own session key is trusted where every node looks: the folder or the database."""
+    from aceslam.artifact import key_id
+
+    env = make_env(tmp_path, signer, database_url=backend)
+    try:
+        manager = env.client.app.state.sessions
+        kid = key_id(manager.signing_key())
+        assert kid in env.storage.trusted_keys()
+        assert (env.settings.trusted_dir / f"{kid}.pub").exists() == (backend is None)
+    finally:
+        env.close()
