@@ -164,6 +164,22 @@ def test_schema_version_created_checked_and_newer_refused(pg_server, tmp_path):
         PostgresStorage(url2)
 
 
+def test_a_role_without_create_runs_an_up_to_date_schema(pg_server, pg_url):
+    """Nodes may run with a role that can read and write the tables but not create any."""
+    db = pg_url.rsplit("/", 1)[1]
+    role = "app_" + db
+    pg_server.admin(f"CREATE ROLE {role} LOGIN")
+    with psycopg.connect(pg_url, autocommit=True) as conn:
+        conn.execute(f"GRANT SELECT, INSERT, UPDATE, DELETE ON ALL TABLES IN SCHEMA public TO {role}".encode())
+        conn.execute(f"GRANT USAGE ON ALL SEQUENCES IN SCHEMA public TO {role}".encode())
+    app = PostgresStorage(pg_url.replace("postgres@", f"{role}@"), pooled=False)
+    assert app.check() and app.ensure_tenant("t") == app.ensure_tenant("t")
+    # on an empty database the same role cannot create the schema: one line, no traceback
+    empty = pg_server.new_database()
+    with pytest.raises(StorageError, match="cannot create or check the schema.*permission denied"):
+        PostgresStorage(empty.replace("postgres@", f"{role}@"), pooled=False)
+
+
 def test_sqlite_schema_version(tmp_path):
     st = Storage(tmp_path / "d")
     import sqlite3

@@ -123,8 +123,11 @@ class PostgresStorage:
         self.where = describe_url(url)
         self.connect_timeout_s = connect_timeout_s
         self._pool: Any = None
-        with self._direct() as conn:
-            self._migrate(conn)
+        try:
+            with self._direct() as conn:
+                self._migrate(conn)
+        except psycopg.Error as e:  # e.g. a role without CREATE on an empty database
+            raise StorageError(f"cannot create or check the schema in {self.where}: {_first_line(e)}") from None
         if pooled is None:
             pooled = ConnectionPool is not None
         if pooled:
@@ -178,7 +181,9 @@ class PostgresStorage:
     def _migrate(self, conn: psycopg.Connection) -> None:
         """Create the schema in an empty database, apply pending migrations, refuse a newer one."""
         conn.execute("SELECT pg_advisory_xact_lock(%s)", (_SCHEMA_LOCK,))
-        conn.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, applied_utc TEXT NOT NULL)")
+        exists = conn.execute("SELECT to_regclass('schema_version') IS NOT NULL").fetchone()
+        if not (exists and exists[0]):  # only then: a role without CREATE may run an up-to-date schema
+            conn.execute("CREATE TABLE schema_version (version INTEGER PRIMARY KEY, applied_utc TEXT NOT NULL)")
         row = conn.execute("SELECT max(version) FROM schema_version").fetchone()
         current = int(row[0]) if row and row[0] is not None else 0
         if current > SCHEMA_VERSION:
