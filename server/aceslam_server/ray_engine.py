@@ -36,7 +36,6 @@ from ray.serve.exceptions import ReplicaUnavailableError
 from ray.serve.handle import DeploymentHandle
 
 from aceslam import errors as sdk
-from aceslam.artifact import load_trusted_keys
 from aceslam.device import resolve_device
 from aceslam_client.protocol import WireError
 from aceslam_client.protocol.wire import Query
@@ -54,6 +53,10 @@ log = logging.getLogger(__name__)
 APP_NAME = "aceslam"
 _REPLICA_LOST = (RayActorError, ActorDiedError, ActorUnavailableError, ReplicaUnavailableError)
 _HIDDEN = "the server could not complete the request"
+# Ray passes arguments over 100 KB through its object store, a detour of ~9 ms per query measured
+# here (2048 features ~290 KB); a query is at most 4 MB, so inline it. Clusters this module does not
+# start: `ray start --head --system-config='{"max_direct_call_object_size": 8388608}'`.
+RAY_SYSTEM_CONFIG = {"max_direct_call_object_size": 8 * 1024 * 1024}
 
 
 def model_id(key: MapKey) -> str:
@@ -121,16 +124,12 @@ def localizer_deployment(max_maps: int) -> Any:
             self.replica = serve.get_replica_context().replica_id.unique_id
             log.info("Localizer replica %s on %s, at most %d maps", self.replica, self.device, max_maps)
 
-        def _trusted(self) -> dict:
-            read = getattr(self.storage, "trusted_keys", None)
-            return read() if read is not None else load_trusted_keys(self.settings.trusted_dir)
-
         async def _run(self, fn, *args):
             return await asyncio.get_running_loop().run_in_executor(self.pool, fn, *args)
 
         @serve.multiplexed(max_num_models_per_replica=max_maps)
         async def load(self, mid: str) -> _Held:
-            lm = await self._run(load_map, self.storage, parse_model_id(mid), self._trusted, self.device)
+            lm = await self._run(load_map, self.storage, parse_model_id(mid), self.storage.trusted_keys, self.device)
             self.loads += 1
             return _Held(self.held, mid, lm, "")
 
@@ -143,7 +142,7 @@ def localizer_deployment(max_maps: int) -> Any:
                 if not held.sha256:
                     held.sha256 = sha256  # the registry row the first query on it was checked against
                 elif held.sha256 != sha256:  # deleted and registered again with other bytes: reload
-                    held.lm = await self._run(load_map, self.storage, parse_model_id(mid), self._trusted, self.device)
+                    held.lm = await self._run(load_map, self.storage, parse_model_id(mid), self.storage.trusted_keys, self.device)
                     held.sha256 = sha256
                 if query.descriptor_dim != held.lm.descriptor_dim:
                     raise ProblemError(
@@ -279,7 +278,7 @@ def serve_forever(settings: Settings, host: str, port: int) -> None:
     if settings.ray_address:
         ray.init(address=settings.ray_address)
     else:  # a one-machine cluster of this process, on loopback
-        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1")
+        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", _system_config=RAY_SYSTEM_CONFIG)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -110,8 +110,10 @@ class RayServe:
         return serve.get_deployment_handle("Localizer", app_name=APP_NAME)
 
     def replica_stats(self) -> list[dict]:
-        """Every Localizer replica's ``stats()``: ``{"replica", "maps", "loads"}``."""
-        return list(self.localizer().broadcast("stats").results(timeout_s=60))
+        """``stats()`` of every live Localizer replica: ``{"replica", "maps", "loads"}`` (a replica
+        that died but is still known to this process's router answers nothing)."""
+        results = self.localizer().broadcast("stats").results(timeout_s=60, return_exceptions=True)
+        return [r for r in results if isinstance(r, dict)]
 
 
 def start_ray_serve(data_dir: Path, signer: Signer, database_url: str | None = None, num_cpus: int = 2, **overrides) -> RayServe:
@@ -119,7 +121,7 @@ def start_ray_serve(data_dir: Path, signer: Signer, database_url: str | None = N
     on SQLite in ``data_dir`` or on the PostgreSQL database ``database_url``."""
     import ray
 
-    from aceslam_server.ray_engine import deploy
+    from aceslam_server.ray_engine import RAY_SYSTEM_CONFIG, deploy
 
     settings = ray_settings(data_dir, database_url=database_url, **overrides)
     storage = open_storage(settings)  # creates the registry before any replica opens it
@@ -135,6 +137,7 @@ def start_ray_serve(data_dir: Path, signer: Signer, database_url: str | None = N
         object_store_memory=128 * 1024 * 1024,
         log_to_driver=False,
         configure_logging=False,
+        _system_config=RAY_SYSTEM_CONFIG,
     )
     try:
         url = deploy(settings, "127.0.0.1", free_port())
