@@ -222,7 +222,6 @@ class BackendConfig:
     inlier_threshold_m: float = 0.03  # RANSAC residual of an edge's matches, metres
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
     sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees
-    max_odometry_disagreement_m: float | None = None  # drop edges this far from the tracked relative pose (None = keep)
 
     def __post_init__(self) -> None:
         if self.sequential < 1 or self.loop_candidates < 0 or self.min_inliers < 3 or not 0 <= self.min_inlier_ratio <= 1:
@@ -231,6 +230,31 @@ class BackendConfig:
             raise ConfigError(f"backend distances and thresholds must be > 0: {self}")
         if self.sigma_trans_m <= 0 or self.sigma_rot_deg <= 0:
             raise ConfigError(f"backend noise must be > 0: {self}")
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """Real time: a pose for every camera frame by flow from the newest SLAM-tracked frame (docs/design.md#flow)."""
+
+    enabled: bool = True  # real time: pose every camera frame by flow (False: only the frames SLAM takes get one)
+    model: str = "rotation"  # "rotation": rays only, centre moved by the references' velocity; "pnp": PnP on their depth
+    scale: float = 0.5  # flow on the grey image resized by this (0.5: 320×240 of 640×480)
+    max_points: int = 300  # reference keypoints followed
+    window_px: int = 15  # Lucas-Kanade window at ``scale``, pixels
+    levels: int = 3  # pyramid levels above the flow image
+    max_forward_backward_px: float = 0.5  # a keypoint must flow back within this, pixels at ``scale``
+    ransac_iterations: int = 100  # RANSAC hypotheses of the pose
+    reprojection_px: float = 1.5  # inlier threshold, pixels at ``scale``
+    min_inliers: int = 30  # a pose needs this many inliers
+    min_inlier_ratio: float = 0.5  # and this share of the keypoints followed
+    max_velocity_gap_s: float = 0.5  # references further apart give no velocity (centre held), seconds
+
+    def __post_init__(self) -> None:
+        _choice(self.model, ("rotation", "pnp"), "flow.model")
+        if self.max_points < 4 or self.min_inliers < 4 or self.window_px < 3 or self.levels < 0 or self.ransac_iterations < 1:
+            raise ConfigError(f"invalid flow config: {self}")
+        if not 0 < self.scale <= 1 or self.reprojection_px <= 0 or not 0 <= self.min_inlier_ratio <= 1:
+            raise ConfigError(f"invalid flow config: {self}")
 
 
 @dataclass(frozen=True)
@@ -246,6 +270,7 @@ class SlamConfig:
     mapping: MappingConfig = field(default_factory=MappingConfig)
     finalize: FinalizeConfig = field(default_factory=FinalizeConfig)
     backend: BackendConfig = field(default_factory=BackendConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
     mode: Mode = "realtime"  # strict real time (frames skipped while busy) or offline (every frame)
     realtime_max_fps: float = 10.0  # real time: frames taken per second at most (0 = as many as extraction keeps up with)
     realtime_async_window: bool = (

@@ -49,6 +49,7 @@ class RunSummary:
             ("ATE RMSE, keyframes (m)", fmt(d["ate_rmse_m"], digits=4)),
             ("ATE RMSE, keyframes before finalizing (m)", fmt(d["ate_before_finalize_m"], digits=4)),
             ("ATE RMSE, online (m)", fmt(d["online_ate_rmse_m"], digits=4)),
+            *_camera_rows(d.get("camera_rate"), fmt),
             (
                 "frames processed",
                 f"{d['frames_processed']} / {d['frames_total']} ({100 * d['frames_processed'] / max(1, d['frames_total']):.0f}%)",
@@ -67,6 +68,18 @@ class RunSummary:
         return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
 
 
+def _camera_rows(c: dict | None, fmt) -> list[tuple[str, str]]:
+    if not c:
+        return []
+    return [
+        (
+            "frames posed on arrival",
+            f"{c['frames_posed']} ({100 * c['share_posed']:.0f}%), ATE {fmt(c['ate_rmse_m'], digits=4)} m",
+        ),
+        ("pose latency p50 / p95", f"{c['latency_ms_p50']:.1f} / {c['latency_ms_p95']:.1f} ms, {c['frames_late']} late"),
+    ]
+
+
 def _ate_or_none(reference: Trajectory | None, estimate: Trajectory) -> float | None:
     if reference is None or len(estimate) < 3:
         return None
@@ -82,7 +95,8 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
     out_dir.mkdir(parents=True, exist_ok=True)
     kf_traj, online_traj = run.keyframe_trajectory, run.online_trajectory
     write_tum_trajectory(out_dir / "trajectory.txt", kf_traj)
-    write_tum_trajectory(out_dir / "online_trajectory.txt", online_traj)
+    # every posed frame: with camera-rate poses (real time) those of the frames SLAM did not take too
+    write_tum_trajectory(out_dir / "online_trajectory.txt", run.posed_trajectory if run.camera_poses else online_traj)
     map_bytes = map_writer(run, out_dir / "map.acemap")
     points, colors = _inlier_cloud(run)
     write_ply(out_dir / "points.ply", points, colors)
@@ -109,6 +123,8 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         "stages": timer,
         "map_steps": run.extra["map_steps"],  # while frames came in
         "final_steps": run.extra["final_steps"],  # finalizing the map after the last frame
+        "map_steps_per_s": run.extra["map_steps"] / run.wall_s if run.wall_s > 0 else None,
+        "camera_rate": camera_rate_summary(run, gt),
         "pose_graph": run.extra.get("pose_graph"),  # edges and the largest keyframe move (null: not run)
         "samples_trained": run.system.samples_seen,
         "mean_final_inlier_ratio": float(np.mean([r.inlier_ratio for _, r in run.final])) if run.final else None,
@@ -123,6 +139,29 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         data["holdout"] = {"every": sequence.every, "frames": len(sequence.held_out_indices), "file": HOLDOUT_FILE}
     atomic_write_bytes(out_dir / "summary.json", (json.dumps(data, indent=2) + "\n").encode())
     return RunSummary(data)
+
+
+def camera_rate_summary(run: SlamRun, gt: Trajectory | None) -> dict[str, Any] | None:
+    """Real time: the share of frames posed when they arrived, pose latency (arrival → pose) p50 /
+    p95 ms, frames late (posed after the next one arrived, or never looked at), and the ATE of
+    those arrival poses; None offline."""
+    if not run.camera_poses:
+        return None
+    poses = run.camera_poses
+    latency = np.array([p.latency_ms for p in poses])
+    stamps = np.asarray([p.timestamp for p in poses])
+    interval_ms = 1000 * float(np.median(np.diff(stamps))) if len(stamps) > 1 else float("inf")
+    posed = sum(p.world_from_cam is not None for p in poses)
+    return {
+        "frames_posed": posed,
+        "share_posed": posed / max(1, run.frames_total),
+        "latency_ms_p50": float(np.percentile(latency, 50)),
+        "latency_ms_p95": float(np.percentile(latency, 95)),
+        "frames_late": int(np.sum(latency > interval_ms)) + run.camera_late,
+        "frames_never_seen": run.camera_late,
+        "ate_rmse_m": _ate_or_none(gt, run.camera_trajectory),
+        "posed_ate_rmse_m": _ate_or_none(gt, run.posed_trajectory),
+    }
 
 
 def moving_content_summary(run: SlamRun) -> dict[str, Any]:

@@ -68,6 +68,9 @@ class HoldoutSplit(RGBDSequence):
     def frame(self, i: int) -> RGBDFrame:
         return self.base.frame(int(self.kept_indices[i]))
 
+    def gray(self, i: int) -> np.ndarray:
+        return self.base.gray(int(self.kept_indices[i]))
+
 
 def write_timestamps(path: Path, stamps: np.ndarray) -> None:
     """One timestamp per line (6 decimals, like TUM), written atomically."""

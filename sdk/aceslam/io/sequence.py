@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
+import cv2
 import numpy as np
 
 from aceslam.io.camera import Intrinsics, RGBDFrame
@@ -30,6 +31,10 @@ class RGBDSequence(ABC):
 
     @abstractmethod
     def frame(self, i: int) -> RGBDFrame: ...
+
+    def gray(self, i: int) -> np.ndarray:
+        """Frame ``i``'s colour as uint8 grey ``(H, W)`` (readers override it to skip the depth)."""
+        return cv2.cvtColor(self.frame(i).rgb_HW3, cv2.COLOR_RGB2GRAY)
 
     @property
     def ground_truth(self) -> Trajectory | None:

@@ -199,6 +199,16 @@ class TumSequence(LoadedSequence):
             raise SequenceError(f"{self._rgb_paths[i]} is {rgb.shape[1]}x{rgb.shape[0]} but the camera is {K.width}x{K.height}")
         return RGBDFrame(index=i, timestamp=float(self._stamps[i]), rgb_HW3=rgb, depth_HW=depth)
 
+    def gray(self, i: int) -> np.ndarray:
+        """Frame ``i``'s colour decoded straight to grey (no depth): the camera-rate path's read."""
+        if not -len(self) <= i < len(self):
+            raise InputError(f"frame index {i} out of range for {len(self)} frames")
+        path = self._rgb_paths[i % len(self)]
+        gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if gray is None:
+            raise SequenceError(f"cannot decode colour image {path}")
+        return gray
+
     @staticmethod
     def _read_rgb(path: Path) -> np.ndarray:
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)

@@ -1,10 +1,9 @@
 """Running ACE-SLAM over a sequence, in strict real time or offline.
 
-``realtime``: frames become available at their timestamps by the wall clock. An extraction
-thread takes the newest available frame whenever it is free (frames that arrived meanwhile are
-skipped), decodes it, extracts features and hands them over through a one-slot mailbox (an
-unconsumed frame is replaced: skipped, as with a live camera). The tracking/mapping thread runs
-optimisation cycles, interrupted between their sub-steps to insert the newest frame.
+``realtime``: frames arrive at their timestamps by the wall clock. A camera thread decodes each
+one and poses it at once by flow from the newest SLAM-tracked frame; an extraction thread turns
+the newest frame it is offered into features; the tracking/mapping thread (this one) inserts them
+and runs optimisation cycles in between (see :mod:`aceslam.slam.realtime`).
 
 ``offline``: every frame, in order, with a fixed number of cycles after each: deterministic for a
 given seed (the synchronous mode used by tests).
@@ -13,25 +12,26 @@ given seed (the synchronous mode used by tests).
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
 import torch
 
 from aceslam.config import SlamConfig
 from aceslam.device import cpu_threads, resolve_device
 from aceslam.errors import SequenceError
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
+from aceslam.io.camera import RGBDFrame
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.trajectory import Trajectory, poses_from_list
 from aceslam.reloc.ransac import RelocResult
+from aceslam.slam.flow import FlowTracker
 from aceslam.slam.frames import FrameResult, Keyframe, keyframe_trajectory
-from aceslam.slam.loop import Mailbox, ResultFn, SlamLoop
+from aceslam.slam.loop import ResultFn, SlamLoop
 from aceslam.slam.mapper import StepsFn
+from aceslam.slam.realtime import CameraPose, CameraRate, run_camera_rate
 from aceslam.slam.system import AceSlam, PoseSource
 from aceslam.timing import StageTimer
 
@@ -58,6 +58,10 @@ class SlamRun:
     timer: StageTimer
     skipped_in_mailbox: int = 0
     extra: dict = field(default_factory=dict)
+    # real time: the pose each camera frame got when it arrived (empty offline), and the frames
+    # whose arrival passed while the camera thread was still busy with an earlier one
+    camera_poses: list[CameraPose] = field(default_factory=list)
+    camera_late: int = 0
     # keyframes relocalized right after the last frame, before the map was finalized (the paper's
     # protocol; None when finalization is off), and the seconds finalization took (not in wall_s)
     final_before_finalize: list[tuple[Keyframe, RelocResult]] | None = None
@@ -78,6 +82,20 @@ class SlamRun:
     @property
     def online_trajectory(self) -> Trajectory:
         return poses_from_list([r.timestamp for r in self.online], [r.world_from_cam for r in self.online])
+
+    @property
+    def camera_trajectory(self) -> Trajectory:
+        """Real time: each frame's pose as it arrived (flow), the frames that got one."""
+        posed = [(p.timestamp, p.world_from_cam) for p in self.camera_poses if p.world_from_cam is not None]
+        return poses_from_list([t for t, _ in posed], [pose for _, pose in posed])
+
+    @property
+    def posed_trajectory(self) -> Trajectory:
+        """Every frame that got a pose: SLAM's where it tracked the frame, else the arrival pose."""
+        best = {p.timestamp: p.world_from_cam for p in self.camera_poses if p.world_from_cam is not None}
+        best |= {r.timestamp: r.world_from_cam for r in self.online if r.success or r.timestamp not in best}
+        stamps = sorted(best)
+        return poses_from_list(stamps, [best[t] for t in stamps])
 
     @property
     def keyframe_trajectory(self) -> Trajectory:
@@ -119,13 +137,19 @@ def run_slam(
     timer = StageTimer(trace=("cycle",))
     extractor = build_extractor(config.features, device, timer)
     system = AceSlam(config, extractor.descriptor_dim, device, timer=timer, poses=poses)
-    loop = SlamLoop(system, on_result)
+    realtime = config.mode == "realtime"
+    tracker = FlowTracker(config.flow, sequence.intrinsics) if realtime and config.flow.enabled else None
+    camera = CameraRate(tracker)
+    loop = SlamLoop(system, _both(camera.on_slam_result, on_result) if realtime else on_result)
     # real time: one core for extraction, one for tracking/mapping; offline: the CPUs free now
     threads = 1 if config.mode == "realtime" else cpu_threads(config.cpu_threads)
     log.info("%s run on %s with %d torch thread(s)", config.mode, device, threads)
     with _torch_threads(threads):
-        if config.mode == "realtime":
-            wall, replaced = _run_realtime(sequence, extractor, loop, progress)
+        late = 0
+        if realtime:
+            wall, replaced, late = run_camera_rate(
+                sequence, loop, camera, lambda frame: _features(frame, sequence, extractor, timer), progress
+            )
         else:
             wall, replaced = _run_offline(sequence, extractor, loop, progress)
     # after the stream nothing else of ours runs: finalizing takes every free CPU (map step with 2
@@ -153,14 +177,29 @@ def run_slam(
         },
         final_before_finalize=done.before_finalize,
         finalize_s=done.finalize_s,
+        camera_poses=camera.poses,
+        camera_late=late,
     )
+
+
+def _both(first: ResultFn, second: ResultFn | None) -> ResultFn:
+    def both(result: FrameResult) -> None:
+        first(result)
+        if second is not None:
+            second(result)
+
+    return both
+
+
+def _features(frame: RGBDFrame, sequence: RGBDSequence, extractor: Extractor, timer: StageTimer) -> FrameFeatures:
+    with timer.stage("features"):
+        return extractor.extract(frame, sequence.intrinsics)
 
 
 def _extract(sequence: RGBDSequence, extractor: Extractor, i: int, timer: StageTimer) -> FrameFeatures:
     with timer.stage("decode"):
         frame = sequence.frame(i)
-    with timer.stage("features"):
-        return extractor.extract(frame, sequence.intrinsics)
+    return _features(frame, sequence, extractor, timer)
 
 
 def _run_offline(sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None) -> tuple[float, int]:
@@ -175,53 +214,3 @@ def _run_offline(sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, p
     t0 = time.perf_counter()
     loop.run_offline(frames(), loop.system.config.mapping.offline_cycles_per_frame)
     return time.perf_counter() - t0, 0
-
-
-def _run_realtime(sequence: RGBDSequence, extractor: Extractor, loop: SlamLoop, progress: ProgressFn | None) -> tuple[float, int]:
-    """The camera and extraction thread feeds the loop's mailbox at the frames' timestamps."""
-    system, timer = loop.system, loop.timer
-    stamps = np.asarray(sequence.timestamps_F, dtype=np.float64)
-    rel = stamps - stamps[0]
-    mailbox = Mailbox()
-    start = time.perf_counter()
-
-    max_fps = system.config.realtime_max_fps
-    min_interval = 1.0 / max_fps if max_fps > 0 else 0.0
-    use_idle_time = system.config.realtime_async_window
-
-    def camera_and_extraction() -> None:
-        last, last_taken_at = -1, -np.inf
-        # this thread's own intra-op threads (OpenMP keeps the count per calling thread)
-        torch.set_num_threads(max(1, system.config.features.num_threads))
-        try:
-            while last < len(rel) - 1:
-                now = time.perf_counter() - start
-                if now - last_taken_at < min_interval and rel[-1] > now:
-                    if not (use_idle_time and system.prepare_window()):
-                        time.sleep(min_interval - (now - last_taken_at))
-                    continue
-                newest = int(np.searchsorted(rel, now, side="right")) - 1
-                if newest <= last:
-                    if not (use_idle_time and system.prepare_window()):
-                        time.sleep(max(0.0, min(rel[last + 1] - now, 0.05)))
-                    continue
-                last_taken_at = now
-                mailbox.put(_extract(sequence, extractor, newest, timer))
-                last = newest
-                if progress:
-                    progress(newest + 1, len(rel))
-        except BaseException as e:  # surfaced in the main thread
-            mailbox.close(e)
-            return
-        mailbox.close()
-
-    worker = threading.Thread(target=camera_and_extraction, name="aceslam-extraction", daemon=True)
-    worker.start()
-    try:
-        loop.run_threaded(mailbox)
-    finally:
-        worker.join()
-    wall = time.perf_counter() - start
-    if mailbox.error is not None:
-        raise mailbox.error
-    return wall, mailbox.replaced

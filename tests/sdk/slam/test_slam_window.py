@@ -74,10 +74,14 @@ def test_a_prepared_window_is_applied_without_relocalizing_again():
 
 @pytest.mark.parametrize("async_window", [False, True])
 def test_realtime_run_with_and_without_window_preparation(async_window):
+    from slowed import Slowed
+
     from aceslam.io.synthetic import SyntheticSequence, preset
     from aceslam.slam.runner import run_slam
 
-    seq = SyntheticSequence(preset("tiny"))  # 30 frames at 30 Hz: one second of wall clock
+    # 30 frames over 3 s of wall clock (a camera at 10 Hz): the camera thread's flow and three
+    # threads on a loaded machine still leave the extraction thread idle time
+    seq = Slowed(SyntheticSequence(preset("tiny")), 3.0)
     # finalizing is not under test here (and 4000 steps would be most of the run)
     # windows are prepared only once the map exists and between frames: a one-step bootstrap and at
     # most 3 frames/s leave the extraction thread idle time within the 1 s stream even on a loaded

@@ -1,0 +1,212 @@
+"""Strict real time with a pose for every camera frame: camera, extraction and SLAM threads.
+
+Three threads share the CPU:
+
+* the **camera** thread takes every frame when it arrives (its timestamp on the wall clock),
+  decodes it and poses it at once by flow from the newest SLAM-tracked frame
+  (:class:`~aceslam.slam.flow.FlowTracker`, a few ms), then offers it to extraction;
+* the **extraction** thread turns the newest offered frame into features (~100 ms on a CPU core;
+  frames offered meanwhile are replaced, at most ``realtime_max_fps`` are taken);
+* the **SLAM loop** (the caller's thread) tracks those against the map and maps in between; each
+  frame it tracks becomes the flow tracker's next reference.
+
+So every frame gets a pose within milliseconds of arriving (unless flow fails: "no pose" is
+recorded), and the frames SLAM takes get a second, map-tracked pose later.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from aceslam.features.extractors import FrameFeatures
+from aceslam.io.camera import RGBDFrame
+from aceslam.io.sequence import RGBDSequence
+from aceslam.slam.flow import FlowTracker, to_gray
+from aceslam.slam.frames import FrameResult
+from aceslam.slam.loop import Mailbox, SlamLoop
+
+log = logging.getLogger(__name__)
+
+#: decoded frames kept for the flow tracker's next reference (the SLAM loop answers within ~10)
+REFERENCE_RING = 32
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """The pose a frame got when it arrived (``index``: its place in the stream): ``world_from_cam`` (4×4, metres; None = no pose),
+    ``latency_ms`` from its arrival on the wall clock to the pose, and where it came from
+    (``"flow"``, or ``"none"`` before SLAM has a first pose or when flow fails)."""
+
+    index: int
+    timestamp: float
+    world_from_cam: np.ndarray | None
+    latency_ms: float
+    source: str
+
+
+class _Slot:
+    """One-slot handover of the newest decoded frame to the extraction thread (newer replaces older)."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: tuple[RGBDFrame, np.ndarray] | None = None
+        self.closed = False
+
+    def put(self, frame: RGBDFrame, gray_HW: np.ndarray) -> None:
+        with self._cond:
+            self._item = (frame, gray_HW)
+            self._cond.notify()
+
+    def close(self) -> None:
+        with self._cond:
+            self.closed = True
+            self._cond.notify()
+
+    def take(self, timeout: float | None) -> tuple[RGBDFrame, np.ndarray] | None:
+        """The newest frame and its grey image, waiting up to ``timeout`` s (None: until one comes or it is closed)."""
+        with self._cond:
+            if self._item is None and not self.closed:
+                self._cond.wait(timeout)
+            item, self._item = self._item, None
+            return item
+
+    @property
+    def drained(self) -> bool:
+        with self._cond:
+            return self.closed and self._item is None
+
+
+class CameraRate:
+    """The camera thread's state: the flow tracker, recent frames, and every frame's pose."""
+
+    def __init__(self, tracker: FlowTracker | None) -> None:
+        self.tracker = tracker
+        self.poses: list[CameraPose] = []
+        # frames SLAM was given, by timestamp: grey image and tracking keypoints (K, 3) camera metres
+        self._recent: OrderedDict[float, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._pending: FrameResult | None = None
+        self._lock = threading.Lock()
+
+    def on_slam_result(self, result: FrameResult) -> None:
+        """From the SLAM loop's thread: a tracked frame becomes the next flow reference."""
+        if result.success:
+            with self._lock:
+                self._pending = result
+
+    def remember(self, timestamp: float, gray_HW: np.ndarray, features: FrameFeatures) -> None:
+        """From the extraction thread: a frame SLAM will track, kept to become a flow reference."""
+        if features.track_points_K3 is None:
+            return
+        points = features.track_points_K3.detach().to("cpu", torch.float64).numpy()
+        with self._lock:
+            self._recent[timestamp] = (gray_HW, points)
+            while len(self._recent) > REFERENCE_RING:
+                self._recent.popitem(last=False)
+
+    def pose(self, timestamp: float, gray_HW: np.ndarray, arrival: float) -> CameraPose:
+        """Pose a just-decoded frame (grey uint8; ``arrival``: its perf_counter arrival time)."""
+        if self.tracker is None:
+            return self._record(timestamp, None, arrival, "none")
+        with self._lock:
+            ref, self._pending = self._pending, None
+            kept = None if ref is None else self._recent.get(ref.timestamp)
+        if ref is not None and kept is not None:
+            self.tracker.set_reference(kept[0], kept[1], ref.world_from_cam, ref.timestamp)
+        if not self.tracker.has_reference:
+            return self._record(timestamp, None, arrival, "none")
+        r = self.tracker.track(gray_HW, timestamp)
+        return self._record(timestamp, r.world_from_cam, arrival, "flow" if r.success else "none")
+
+    def _record(self, timestamp: float, pose: np.ndarray | None, arrival: float, source: str) -> CameraPose:
+        p = CameraPose(len(self.poses), timestamp, pose, (time.perf_counter() - arrival) * 1000, source)
+        self.poses.append(p)
+        return p
+
+
+def run_camera_rate(
+    sequence: RGBDSequence,
+    loop: SlamLoop,
+    camera: CameraRate,
+    extract: Callable[[RGBDFrame], FrameFeatures],
+    progress: Callable[[int, int], None] | None,
+) -> tuple[float, int, int]:
+    """Stream ``sequence`` on the wall clock; returns (wall seconds, frames replaced before
+    extraction or SLAM took them, frames the camera thread was too late to decode)."""
+    config = loop.system.config
+    stamps = np.asarray(sequence.timestamps_F, dtype=np.float64)
+    rel = stamps - stamps[0]
+    mailbox, slot = Mailbox(), _Slot()
+    min_interval = 1.0 / config.realtime_max_fps if config.realtime_max_fps > 0 else 0.0
+    counts = {"offered_unused": 0, "camera_late": 0}
+    start = time.perf_counter()
+
+    def camera_thread() -> None:
+        last_offered = -np.inf
+        i = 0
+        try:
+            while i < len(rel):
+                now = time.perf_counter() - start
+                if now < rel[i]:
+                    time.sleep(min(rel[i] - now, 0.05))
+                    continue
+                newest = int(np.searchsorted(rel, now, side="right")) - 1
+                counts["camera_late"] += newest - i  # frames whose time passed while we were busy
+                i = newest
+                if rel[i] - last_offered >= min_interval or i == len(rel) - 1:  # offered to SLAM
+                    frame = sequence.frame(i)
+                    gray = to_gray(frame.rgb_HW3)
+                    camera.pose(frame.timestamp, gray, start + rel[i])
+                    slot.put(frame, gray)
+                    last_offered = rel[i]
+                else:  # flow needs the grey image only
+                    camera.pose(float(stamps[i]), sequence.gray(i), start + rel[i])
+                if progress:
+                    progress(i + 1, len(rel))
+                i += 1
+        except BaseException as e:  # surfaced in the main thread
+            mailbox.close(e)
+        finally:
+            slot.close()
+
+    def extraction_thread() -> None:
+        torch.set_num_threads(max(1, config.features.num_threads))  # per calling thread (OpenMP)
+        idle_work = config.realtime_async_window  # prepare the next mapping window while idle
+        try:
+            while not slot.drained:
+                item = slot.take(0.005 if idle_work else None)
+                if item is not None:
+                    features = extract(item[0])
+                    camera.remember(features.timestamp, item[1], features)
+                    mailbox.put(features)
+                elif idle_work:
+                    loop.system.prepare_window()
+        except BaseException as e:
+            mailbox.close(e)
+            return
+        if mailbox.error is None:
+            mailbox.close()
+
+    threads = [
+        threading.Thread(target=camera_thread, name="aceslam-camera", daemon=True),
+        threading.Thread(target=extraction_thread, name="aceslam-extraction", daemon=True),
+    ]
+    for t in threads:
+        t.start()
+    try:
+        loop.run_threaded(mailbox)
+    finally:
+        slot.close()
+        for t in threads:
+            t.join()
+    wall = time.perf_counter() - start
+    if mailbox.error is not None:
+        raise mailbox.error
+    return wall, mailbox.replaced, counts["camera_late"]
