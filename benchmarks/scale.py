@@ -1,4 +1,4 @@
-"""Scale-out on Ray Serve against the local engine, on 127.0.0.1 (issue 21 part 4). Prints tables.
+"""Scale-out on Ray Serve against the local engine, on this machine, HTTP on 127.0.0.1 (issue 21 part 4). Prints tables.
 
 1. queries/s and p50 / p99 (client-side, whole HTTP round trip) of the local engine (a real
    ``aceslam-server serve`` subprocess) and of the Ray engine with 1 and 2 Localizer replicas,
@@ -409,7 +409,6 @@ def main(argv: list[str] | None = None) -> int:
         address="local",
         num_cpus=os.cpu_count() or 2,
         include_dashboard=False,
-        _node_ip_address="127.0.0.1",
         log_to_driver=False,
         _system_config=RAY_SYSTEM_CONFIG,
     )

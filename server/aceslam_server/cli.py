@@ -188,4 +188,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m aceslam_server.cli`: run the package's module, whose SettingsError other modules raise
+    from aceslam_server.cli import main as package_main
+
+    sys.exit(package_main())

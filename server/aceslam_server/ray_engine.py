@@ -226,14 +226,21 @@ class _Ingress:
 IngressDeployment = serve.deployment(_Ingress, name="Ingress")
 
 
-def build_app(settings: Settings, gpus_available: bool = False):
-    """The Serve application (ingress bound to the Localizer) for ``serve.run``; bounds from settings."""
+def initial_replicas(settings: Settings) -> int:
+    """The Localizer replicas at start; raises ``SettingsError`` unless min <= initial <= max."""
     s = settings
     initial = s.ray_initial_replicas or s.ray_min_replicas
     if not s.ray_min_replicas <= initial <= s.ray_max_replicas:
         from .cli import SettingsError
 
         raise SettingsError("need ACESLAM_RAY_MIN_REPLICAS <= ACESLAM_RAY_INITIAL_REPLICAS <= ACESLAM_RAY_MAX_REPLICAS")
+    return initial
+
+
+def build_app(settings: Settings, gpus_available: bool = False):
+    """The Serve application (ingress bound to the Localizer) for ``serve.run``; bounds from settings."""
+    s = settings
+    initial = initial_replicas(s)
     actor: dict[str, Any] = {"num_cpus": s.ray_replica_cpus}
     if gpus_available and s.device != "cpu":
         actor["num_gpus"] = s.ray_replica_gpus
@@ -275,10 +282,11 @@ def serve_forever(settings: Settings, host: str, port: int) -> None:
     """``aceslam-server serve --engine ray``: join (or start) the cluster, deploy, wait for SIGINT/SIGTERM."""
     import ray
 
+    initial_replicas(settings)  # bad bounds: one line before any Ray process starts
     if settings.ray_address:
         ray.init(address=settings.ray_address)
-    else:  # a one-machine cluster of this process, on loopback
-        ray.init(include_dashboard=False, _node_ip_address="127.0.0.1", _system_config=RAY_SYSTEM_CONFIG)
+    else:  # a one-machine cluster of this process (Ray's own ports: every interface, docs/deploy.md)
+        ray.init(include_dashboard=False, _system_config=RAY_SYSTEM_CONFIG)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -1,4 +1,4 @@
-"""A local Ray cluster on 127.0.0.1 running the Ray Serve engine, for the server tests.
+"""A local Ray cluster running the Ray Serve engine, HTTP on 127.0.0.1, for the server tests.
 
 One cluster per test session (``conftest.ray_serve``): 2 CPUs, 2 ``Localizer`` replicas holding
 at most 2 maps each, an ingress on a free port, on PostgreSQL when the tests have one (else
@@ -117,7 +117,8 @@ class RayServe:
 
 
 def start_ray_serve(data_dir: Path, signer: Signer, database_url: str | None = None, num_cpus: int = 2, **overrides) -> RayServe:
-    """``ray.init`` a local cluster on 127.0.0.1 (this process is its driver) and deploy the engine
+    """``ray.init`` a one-machine cluster (this process is its driver; Ray maps 127.0.0.1 to the
+    node's address for its own ports, so none is asked for), serve HTTP on 127.0.0.1, deploy the engine
     on SQLite in ``data_dir`` or on the PostgreSQL database ``database_url``."""
     import ray
 
@@ -133,7 +134,6 @@ def start_ray_serve(data_dir: Path, signer: Signer, database_url: str | None = N
         address="local",
         num_cpus=num_cpus,
         include_dashboard=False,
-        _node_ip_address="127.0.0.1",
         object_store_memory=128 * 1024 * 1024,
         log_to_driver=False,
         configure_logging=False,

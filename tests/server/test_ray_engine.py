@@ -1,4 +1,4 @@
-"""The Ray Serve engine on a local Ray cluster (127.0.0.1, 2 Localizer replicas of at most 2 maps
+"""The Ray Serve engine on a one-machine Ray cluster (HTTP on 127.0.0.1, 2 Localizer replicas of at most 2 maps
 each; ``conftest.ray_serve``, one per session): the local engine's answers, multiplexing bounds and
 routing, the replicas' own refusals as the local engine's problem+json, a replica killed under load.
 
@@ -7,6 +7,9 @@ test_api.py's tests run on this deployment too (their ``[ray]`` cases).
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -172,3 +175,13 @@ def test_a_killed_replica_costs_only_its_in_flight_queries(ray_env, ray_serve, s
     while time.monotonic() < deadline and len(ray_serve.replica_stats()) < REPLICAS:
         time.sleep(1.0)
     assert len(ray_serve.replica_stats()) == REPLICAS and victim not in _localizer_actors()
+
+
+def test_serve_engine_ray_refuses_bad_replica_bounds_in_one_line(tmp_path):
+    """Checked before any Ray process starts: exit 2, one ``error:`` line."""
+    env = {**os.environ, "ACESLAM_RAY_MIN_REPLICAS": "3", "ACESLAM_RAY_MAX_REPLICAS": "2"}
+    cmd = [sys.executable, "-m", "aceslam_server.cli", "serve", "--engine", "ray", "--data-dir", str(tmp_path / "d")]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 2 and p.stderr.strip().splitlines() == [
+        "error: need ACESLAM_RAY_MIN_REPLICAS <= ACESLAM_RAY_INITIAL_REPLICAS <= ACESLAM_RAY_MAX_REPLICAS"
+    ], p.stderr
