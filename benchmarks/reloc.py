@@ -63,8 +63,22 @@ class FrameClock:
         return np.diff(np.asarray(self.stamps))
 
 
-def ours(split: HoldoutSplit, seed: int, save: Path | None = None) -> tuple[dict, list[QueryOutcome]]:
-    cfg = preset_config(None, mode="offline").with_overrides(seed=seed)
+def parse_overrides(items: list[str]) -> dict:
+    """``["head.grid=24", "finalize.steps=8000"]`` → ``{"head": {"grid": 24}, "finalize": {"steps": 8000}}``."""
+    out: dict = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        section, _, field = key.partition(".")
+        if not field or not value:
+            raise SystemExit(f"--set wants SECTION.FIELD=VALUE, got {item!r}")
+        out.setdefault(section, {})[field] = json.loads(value) if value[0] in "0123456789-[{tfn" else value
+    return out
+
+
+def ours(
+    split: HoldoutSplit, seed: int, save: Path | None = None, overrides: dict | None = None
+) -> tuple[dict, list[QueryOutcome]]:
+    cfg = preset_config(None, mode="offline").with_overrides(seed=seed, **(overrides or {}))
     clock = FrameClock()
     torch.manual_seed(seed)
     run = run_slam(split, cfg, progress=clock)
@@ -168,12 +182,17 @@ def main() -> None:
     ap.add_argument("--no-baseline", action="store_true")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument(
+        "--set", nargs="*", default=[], metavar="SECTION.FIELD=VALUE", help="config overrides of ours, e.g. head.grid=24"
+    )
+    ap.add_argument(
         "--save-maps", type=Path, default=None, metavar="DIR", help="write each map with its trajectory.txt and holdout.txt"
     )
     args = ap.parse_args()
 
     print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
     print(f"# held out: every {args.holdout_every}-th frame; {args.seeds} seed(s); recall after one keyframe-fitted alignment")
+    if args.set:
+        print(f"# ours with {' '.join(args.set)}")
     print(
         "scene | method | R@5cm5° % | R@10cm10° % | med cm | med ° | wrong | ms/query | map KB | kf ATE cm | s/frame first/last 50"
     )
@@ -185,7 +204,7 @@ def main() -> None:
         ours_rows, base_rows, small_rows = [], [], []
         for seed in range(args.seeds):
             split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
-            row, _ = ours(split, seed, args.save_maps / f"{scene}-s{seed}" if args.save_maps else None)
+            row, _ = ours(split, seed, args.save_maps / f"{scene}-s{seed}" if args.save_maps else None, parse_overrides(args.set))
             ours_rows.append(row)
             print_row(scene, f"ours seed {seed}", row)
             if not args.no_baseline and seed == 0:  # the baseline's map is built from ground truth: one seed
