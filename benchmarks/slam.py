@@ -23,6 +23,7 @@ import torch
 from aceslam.artifact.maps import write_map_file  # noqa: E402
 from aceslam.errors import InputError  # noqa: E402
 from aceslam.eval.ate import ate_rmse  # noqa: E402
+from aceslam.eval.report import camera_rate_summary  # noqa: E402
 from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
 from aceslam.io.tum import TumSequence  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
@@ -62,6 +63,7 @@ def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
     t = run.timer.summary()
     ms = lambda k: t[k]["ms_per_call"] if k in t else None  # noqa: E731
     map_bytes = write_map_file(run, tmp / f"map-{mode}-{head}.acemap", None)
+    cam = camera_rate_summary(run, gt) or {}
     return {
         "ate_m": _ate(gt, run.keyframe_trajectory),
         # right after the last frame, before finalizing the map (the paper's protocol)
@@ -70,6 +72,13 @@ def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
         "online_ate_m": _ate(gt, run.online_trajectory),
         "rt_factor": run.rt_factor,
         "frames_pct": 100.0 * run.frames_processed / run.frames_total,
+        # real time: every camera frame's pose on arrival (flow), its latency, and SLAM's map steps/s
+        "posed_pct": 100.0 * cam["share_posed"] if cam else None,
+        "posed_ate_m": cam.get("posed_ate_rmse_m"),
+        "latency_p50_ms": cam.get("latency_ms_p50"),
+        "latency_p95_ms": cam.get("latency_ms_p95"),
+        "frames_late": cam.get("frames_late"),
+        "map_steps_per_s": run.extra["map_steps"] / run.wall_s if run.wall_s > 0 else None,
         "ms_features": ms("features"),
         "ms_reloc": ms("relocalize"),
         "ms_map_step": ms("map_step"),
@@ -167,6 +176,12 @@ def main() -> None:
         "online_ate_m",
         "rt_factor",
         "frames_pct",
+        "posed_pct",
+        "posed_ate_m",
+        "latency_p50_ms",
+        "latency_p95_ms",
+        "frames_late",
+        "map_steps_per_s",
         "ms_features",
         "ms_reloc",
         "ms_map_step",
@@ -177,7 +192,8 @@ def main() -> None:
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for r in rows:
-        print("| " + " | ".join(fmt(r.get(c), 1 if c in ("frames_pct", "map_kb") else 3) for c in cols) + " |")
+        one = ("frames_pct", "posed_pct", "map_kb", "latency_p50_ms", "latency_p95_ms", "map_steps_per_s")
+        print("| " + " | ".join(fmt(r.get(c), 1 if c in one else 3) for c in cols) + " |")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"hardware": hw, "rows": rows}, indent=2) + "\n")
 
