@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 OUT=${OUT:-out/gpu_check}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
-bash scripts/install.sh dev,server,client,scale
+bash scripts/install.sh dev,server,client
 PY=.venv/bin/python
 $PY -c "import torch; assert torch.cuda.is_available(), 'torch sees no CUDA device'; print(torch.cuda.get_device_name())"
 timeout 120 $PY -m pytest -q -m cuda tests || echo "CUDA tests FAILED"
