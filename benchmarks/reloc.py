@@ -36,6 +36,7 @@ from aceslam.io.tum import TumSequence  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
 from aceslam.slam.runner import run_slam  # noqa: E402
 from keypoint_map import KeypointBaseline  # noqa: E402
+from overrides import parse_overrides  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SCENES = ("synthetic-static", "synthetic-dynamic", "tum_fr1_rpy", "bonn_crowd_head")
@@ -61,18 +62,6 @@ class FrameClock:
 
     def per_frame_s(self) -> np.ndarray:
         return np.diff(np.asarray(self.stamps))
-
-
-def parse_overrides(items: list[str]) -> dict:
-    """``["head.grid=24", "finalize.steps=8000"]`` → ``{"head": {"grid": 24}, "finalize": {"steps": 8000}}``."""
-    out: dict = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        section, _, field = key.partition(".")
-        if not field or not value:
-            raise SystemExit(f"--set wants SECTION.FIELD=VALUE, got {item!r}")
-        out.setdefault(section, {})[field] = json.loads(value) if value[0] in "0123456789-[{tfn" else value
-    return out
 
 
 def ours(

@@ -28,6 +28,7 @@ from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
 from aceslam.io.tum import TumSequence  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
 from aceslam.slam.runner import run_slam  # noqa: E402
+from overrides import parse_overrides  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -56,8 +57,10 @@ def materialise(name: str, seq, tmp: Path):
     return TumSequence(write_tum_sequence(seq, tmp / name))
 
 
-def run_ours(seq, mode: str, head: str, seed: int, tmp: Path) -> dict:
-    cfg = preset_config(None, mode=mode).with_overrides(mode=mode, head={"kind": head}, seed=seed)
+def run_ours(seq, mode: str, head: str, seed: int, tmp: Path, overrides: dict | None = None) -> dict:
+    over = overrides or {}
+    cfg = preset_config(None, mode=mode).with_overrides(mode=mode, seed=seed, **over)
+    cfg = cfg.with_overrides(head={**over.get("head", {}), "kind": head})
     run = run_slam(seq, cfg)
     gt = seq.ground_truth
     t = run.timer.summary()
@@ -132,6 +135,9 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="first SLAM seed")
     ap.add_argument("--seeds", type=int, default=1, help="runs per row (seeds seed..seed+N-1); numbers are means")
     ap.add_argument("--json", type=Path, default=Path("benchmarks/results/slam.json"))
+    ap.add_argument(
+        "--set", nargs="*", default=[], metavar="SECTION.FIELD=VALUE", help="config overrides, e.g. flow.enabled=false"
+    )
     args = ap.parse_args()
     if args.seeds < 1:
         ap.error("--seeds must be at least 1")
@@ -145,7 +151,7 @@ def main() -> None:
                     runs = []
                     for seed in range(args.seed, args.seed + args.seeds):
                         t0 = time.time()
-                        runs.append(run_ours(seq, mode, head, seed, tmp))
+                        runs.append(run_ours(seq, mode, head, seed, tmp, parse_overrides(args.set)))
                         print(
                             f"# {name} {mode} {head} seed {seed}: {json.dumps(runs[-1])} ({time.time() - t0:.0f} s)",
                             file=sys.stderr,
