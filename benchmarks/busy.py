@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 
 from aceslam.eval.ate import ate_rmse
+from aceslam.eval.report import camera_rate_summary
 from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.tum import TumSequence, write_tum_sequence
 from aceslam.presets import preset_config
@@ -55,9 +56,12 @@ def one_run(seq, mode: str, threads: int | None, busy_s: float | None) -> dict:
     else:
         with CompetingLoad(busy_s):
             run = run_slam(seq, cfg)
+    cam = camera_rate_summary(run, seq.ground_truth) or {}
     return {
         "s_per_frame": run.wall_s / run.frames_total,
-        "posed": 100 * run.frames_processed / run.frames_total,
+        "slam": 100 * run.frames_processed / run.frames_total,
+        "posed": 100 * cam.get("share_posed", run.frames_processed / run.frames_total),
+        "p95": cam.get("latency_ms_p95"),
         "rt": run.rt_factor,
         "ate_cm": 100 * ate_rmse(seq.ground_truth, run.online_trajectory).rmse_m,
     }
@@ -72,7 +76,7 @@ def main() -> None:
     print(
         f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads by default"
     )
-    print("mode | threads | machine | s/frame | frames posed % | RT-factor | online ATE cm")
+    print("mode | threads | machine | s/frame | frames SLAM took % | frames posed % | latency p95 ms | RT-factor | online ATE cm")
     with tempfile.TemporaryDirectory() as tmp:
         n = max(args.frames, args.realtime_frames)
         write_tum_sequence(SyntheticSequence(preset("demo", num_frames=n, seed=7)), Path(tmp) / "s")
@@ -82,9 +86,11 @@ def main() -> None:
         for mode, threads, busy in rows:
             frames = args.frames if mode == "offline" else args.realtime_frames
             r = one_run(TumSequence(Path(tmp) / "s", max_frames=frames), mode, threads, busy)
+            p95 = "-" if r["p95"] is None else f"{r['p95']:.0f}"
             print(
                 f"{mode} | {'auto' if threads is None else threads} | {'one core busy' if busy else 'idle'}"
-                f" | {r['s_per_frame']:.3f} | {r['posed']:.0f} | {r['rt']:.2f} | {r['ate_cm']:.2f}",
+                f" | {r['s_per_frame']:.3f} | {r['slam']:.0f} | {r['posed']:.0f}"
+                f" | {p95} | {r['rt']:.2f} | {r['ate_cm']:.2f}",
                 flush=True,
             )
 

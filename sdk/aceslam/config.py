@@ -237,23 +237,28 @@ class FlowConfig:
     """Real time: a pose for every camera frame by flow from the newest SLAM-tracked frame (docs/design.md#flow)."""
 
     enabled: bool = True  # real time: pose every camera frame by flow (False: only the frames SLAM takes get one)
-    model: str = "rotation"  # "rotation": rays only, centre moved by the references' velocity; "pnp": PnP on their depth
     scale: float = 0.5  # flow on the grey image resized by this (0.5: 320×240 of 640×480)
-    max_points: int = 300  # reference keypoints followed
-    window_px: int = 15  # Lucas-Kanade window at ``scale``, pixels
-    levels: int = 3  # pyramid levels above the flow image
+    max_points: int = 300  # world points followed (the newest SLAM frame's keypoints first)
+    window_px: int = 11  # Lucas-Kanade window at ``scale``, pixels
+    levels: int = 3  # pyramid levels above the flow image (fr1/rpy's fast turns: 2 levels posed 77%, 3 81%)
     max_forward_backward_px: float = 0.5  # a keypoint must flow back within this, pixels at ``scale``
-    ransac_iterations: int = 100  # RANSAC hypotheses of the pose
-    reprojection_px: float = 1.5  # inlier threshold, pixels at ``scale``
+    ransac_iterations: int = 32  # RANSAC hypotheses of the pose (2-ray samples: most are right)
+    reprojection_px: float = 4.0  # inlier threshold, pixels at ``scale`` (SLAM's centres jitter by cm)
     min_inliers: int = 30  # a pose needs this many inliers
     min_inlier_ratio: float = 0.5  # and this share of the keypoints followed
     max_velocity_gap_s: float = 0.5  # references further apart give no velocity (centre held), seconds
+    max_speed_mps: float = 1.5  # a faster velocity between two SLAM poses is a tracking jump: centre held
+    worker_nice: int = 10  # extraction and SLAM threads run this much nicer than the camera thread (Linux)
 
     def __post_init__(self) -> None:
-        _choice(self.model, ("rotation", "pnp"), "flow.model")
         if self.max_points < 4 or self.min_inliers < 4 or self.window_px < 3 or self.levels < 0 or self.ransac_iterations < 1:
             raise ConfigError(f"invalid flow config: {self}")
-        if not 0 < self.scale <= 1 or self.reprojection_px <= 0 or not 0 <= self.min_inlier_ratio <= 1:
+        if (
+            not 0 <= self.worker_nice <= 19
+            or not 0 < self.scale <= 1
+            or self.reprojection_px <= 0
+            or not 0 <= self.min_inlier_ratio <= 1
+        ):
             raise ConfigError(f"invalid flow config: {self}")
 
 

@@ -1,20 +1,21 @@
-"""Camera-rate poses between the frames SLAM takes: optical flow from the last tracked frame.
+"""Camera-rate poses between the frames SLAM takes: keypoints followed by optical flow.
 
-In real time on a CPU the SLAM loop takes about one frame in three (dense features cost ~100 ms).
-The frames in between still need a pose for an AR app. A :class:`FlowTracker` keeps the newest
-frame SLAM tracked as its reference: its tracking keypoints (camera points with depth, from the
-extractor, so no detection here) and its pose. Each later frame is matched to it by pyramidal
-Lucas–Kanade flow (OpenCV, on the grey image at ``config.scale``, forward–backward checked), and
-posed by one of two models:
+In real time on a CPU the SLAM loop takes about one frame in three (dense features cost ~100 ms),
+and its pose of a frame comes ~0.1–0.3 s after the frame. An AR app needs every frame posed when
+it arrives. A :class:`FlowTracker` keeps world points: the tracking keypoints (with depth, from
+the extractor) of the frames SLAM tracked, placed with SLAM's poses. Each new frame follows them
+from the previous frame by pyramidal Lucas–Kanade flow (OpenCV, grey image at ``config.scale``,
+forward–backward checked: small motions, so cheap and reliable), then
 
-* ``"rotation"`` (default): the rotation from the reference by 2-ray RANSAC + Kabsch on the
-  viewing rays, and the camera centre moved by the velocity of the last two references. Needs no
-  depth of the new frame and no depth–colour sync (measured: PnP on fr1/rpy's reference depth
-  was off by 2.4 cm median where the rotation model's centre was off by 0.1 cm);
-* ``"pnp"``: PnP-RANSAC on (reference world point, flowed pixel), refined on the inliers.
+* its **rotation** is measured: 2-ray RANSAC + Kabsch between the points' directions from the
+  camera centre and the flowed pixels' viewing rays (world points from SLAM, so no drift builds up);
+* its **centre** is predicted: the newest SLAM pose moved by the velocity of the last two
+  (measured, PnP on the same points was off by 2.4 cm median on fr1/rpy, where depth and colour
+  are not in sync under fast rotation, against 0.1 cm for this prediction: docs/experiments.md).
 
-Flow follows whatever moves, people included; RANSAC keeps the dominant (static) motion, and a
-pose is returned only with enough inliers, else "no pose" (a result, not an error).
+Points that disagree (people, mismatches) are dropped; a SLAM pose arriving late brings its
+keypoints in by flowing them once from its image to the newest one. A pose is returned only with
+enough inliers, else "no pose" (a result, not an error).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from aceslam.io.camera import Intrinsics
 @dataclass(frozen=True)
 class FlowPose:
     """A flow-tracked frame: ``world_from_cam`` (4×4 float64, metres; None when no pose), the
-    inliers, the keypoints followed, and the milliseconds it took."""
+    inliers, the points followed, and the milliseconds it took."""
 
     world_from_cam: np.ndarray | None
     inliers: int
@@ -50,8 +51,8 @@ def to_gray(rgb_HW3: np.ndarray) -> np.ndarray:
 
 
 def corners_with_depth(gray_HW: np.ndarray, depth_HW: np.ndarray, intrinsics: Intrinsics, max_corners: int = 300) -> np.ndarray:
-    """Camera points (N, 3), metres, of Shi–Tomasi corners whose 5×5 depth patch is flat (a
-    reference for frames without extractor keypoints, e.g. in ``benchmarks/flow.py``)."""
+    """Camera points (N, 3), metres, of Shi–Tomasi corners whose 5×5 depth patch is flat (points
+    for frames without extractor keypoints, e.g. in tests)."""
     corners = cv2.goodFeaturesToTrack(gray_HW, max_corners, 0.01, 8)
     if corners is None:
         return np.zeros((0, 3))
@@ -69,131 +70,113 @@ def corners_with_depth(gray_HW: np.ndarray, depth_HW: np.ndarray, intrinsics: In
 
 
 class FlowTracker:
-    """Flow against one reference frame; :meth:`set_reference` whenever SLAM tracks a frame."""
+    """World points followed frame to frame; :meth:`set_reference` for each SLAM-tracked frame."""
 
     def __init__(self, config: FlowConfig, intrinsics: Intrinsics) -> None:
         self.config = config
         s = config.scale
-        K = intrinsics.K_33.astype(np.float64)
-        self.K_33 = np.diag([s, s, 1.0]) @ K  # the flow image's pixels
+        self.K_33 = np.diag([s, s, 1.0]) @ intrinsics.K_33.astype(np.float64)  # the flow image's pixels
         self.size = (int(round(intrinsics.width * s)), int(round(intrinsics.height * s)))
-        self.dist = np.asarray(intrinsics.dist, dtype=np.float64) if intrinsics.dist else None
-        self._gray: np.ndarray | None = None
-        self._pixels_N2: np.ndarray | None = None
-        self._world_N3: np.ndarray | None = None
-        self._world_from_ref: np.ndarray | None = None
-        self._ref_time = -np.inf
+        self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 10, 0.03)
+        self._image: np.ndarray | None = None  # the newest frame's flow image
+        self._pixels_N2 = np.zeros((0, 2), np.float32)  # where the points are in it
+        self._world_N3 = np.zeros((0, 3))
+        self._anchor: np.ndarray | None = None  # the newest SLAM pose (4×4) and its time
+        self._anchor_time = -np.inf
         self._velocity_3 = np.zeros(3)
 
     @property
     def has_reference(self) -> bool:
-        return self._gray is not None
+        return self._anchor is not None and len(self._world_N3) > 0
 
     def _resize(self, gray_HW: np.ndarray) -> np.ndarray:
         return gray_HW if self.config.scale == 1.0 else cv2.resize(gray_HW, self.size, interpolation=cv2.INTER_AREA)
 
-    def set_reference(self, gray_HW: np.ndarray, points_cam_K3: np.ndarray, world_from_cam: np.ndarray, timestamp: float) -> int:
-        """Take a tracked frame as the reference: its full-size grey uint8 image, keypoints as camera
-        points (K, 3) metres, its pose and time (s). Returns the keypoints kept (in view, depth > 0).
-        Two references in a row give the camera centre's velocity (m/s) the rotation model uses."""
+    def _flow(self, src: np.ndarray, dst: np.ndarray, px_N2: np.ndarray, levels: int) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) followed from ``src`` to ``dst`` and which passed the forward–backward check."""
         cfg = self.config
-        if self._world_from_ref is not None and 0 < timestamp - self._ref_time <= cfg.max_velocity_gap_s:
-            self._velocity_3 = (world_from_cam[:3, 3] - self._world_from_ref[:3, 3]) / (timestamp - self._ref_time)
-        else:
+        win = (cfg.window_px, cfg.window_px)
+        p0 = px_N2.reshape(-1, 1, 2).astype(np.float32)
+        p1, st1, _ = cv2.calcOpticalFlowPyrLK(src, dst, p0, None, winSize=win, maxLevel=levels, criteria=self._criteria)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(dst, src, p1, None, winSize=win, maxLevel=levels, criteria=self._criteria)
+        fb = np.linalg.norm((back - p0).reshape(-1, 2), axis=1)
+        ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < cfg.max_forward_backward_px)
+        return p1.reshape(-1, 2), ok
+
+    def set_reference(self, gray_HW: np.ndarray, points_cam_K3: np.ndarray, world_from_cam: np.ndarray, timestamp: float) -> int:
+        """A frame SLAM tracked: its full-size grey uint8 image, keypoints as camera points (K, 3)
+        metres, its pose and time (s; it may be older than frames already tracked here). Its
+        keypoints join the followed points; returns how many did."""
+        cfg = self.config
+        if self._anchor is not None and 0 < timestamp - self._anchor_time <= cfg.max_velocity_gap_s:
+            v = (world_from_cam[:3, 3] - self._anchor[:3, 3]) / (timestamp - self._anchor_time)
+            self._velocity_3 = v if np.linalg.norm(v) <= cfg.max_speed_mps else np.zeros(3)
+        elif timestamp > self._anchor_time:
             self._velocity_3 = np.zeros(3)
-        self._ref_time = timestamp
-        self._world_from_ref = np.array(world_from_cam, dtype=np.float64)
+        if timestamp >= self._anchor_time:
+            self._anchor, self._anchor_time = np.array(world_from_cam, dtype=np.float64), timestamp
         pts = np.asarray(points_cam_K3, dtype=np.float64)
         pts = pts[pts[:, 2] > 0]
         K = self.K_33
         px = np.stack([K[0, 0] * pts[:, 0] / pts[:, 2] + K[0, 2], K[1, 1] * pts[:, 1] / pts[:, 2] + K[1, 2]], axis=1)
         inside = (px[:, 0] >= 0) & (px[:, 1] >= 0) & (px[:, 0] < self.size[0] - 1) & (px[:, 1] < self.size[1] - 1)
-        px, pts = px[inside][: cfg.max_points], pts[inside][: cfg.max_points]
-        self._world_N3 = pts @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
-        self._pixels_N2 = px.astype(np.float32).reshape(-1, 1, 2)
-        self._gray = self._resize(gray_HW)
-        return int(len(px))
+        px, world = px[inside], pts[inside] @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+        image = self._resize(gray_HW)
+        if self._image is None:
+            self._image = image
+        elif len(px):  # bring them to the newest frame (one larger motion, hence more levels)
+            px, ok = self._flow(image, self._image, px, cfg.levels + 1)
+            px, world = px[ok], world[ok]
+        # the reference's points first: freshest depth and pose; older survivors fill up to max_points
+        self._pixels_N2 = np.concatenate([px, self._pixels_N2])[: cfg.max_points].astype(np.float32)
+        self._world_N3 = np.concatenate([world, self._world_N3])[: cfg.max_points]
+        return int(min(len(px), cfg.max_points))
+
+    def _centre(self, timestamp: float) -> np.ndarray:
+        assert self._anchor is not None
+        return self._anchor[:3, 3] + self._velocity_3 * (timestamp - self._anchor_time)
 
     def track(self, gray_HW: np.ndarray, timestamp: float) -> FlowPose:
-        """The pose of a new frame (full-size grey uint8, seconds) by flow from the reference."""
+        """The pose of a new frame (full-size grey uint8, seconds), from the previous one by flow."""
         t0 = time.perf_counter()
         cfg = self.config
-        if self._gray is None or self._pixels_N2 is None or len(self._pixels_N2) < cfg.min_inliers:
+        if not self.has_reference or self._image is None:
             return FlowPose(None, 0, 0, 0.0)
-        gray = self._resize(gray_HW)
-        win = (cfg.window_px, cfg.window_px)
-        nxt, status, _ = cv2.calcOpticalFlowPyrLK(self._gray, gray, self._pixels_N2, None, winSize=win, maxLevel=cfg.levels)
-        # forward-backward check: a keypoint must flow back to where it started
-        back, status_b, _ = cv2.calcOpticalFlowPyrLK(gray, self._gray, nxt, None, winSize=win, maxLevel=cfg.levels)
-        fb = np.linalg.norm((back - self._pixels_N2).reshape(-1, 2), axis=1)
-        ok = (status.ravel() == 1) & (status_b.ravel() == 1) & (fb < cfg.max_forward_backward_px)
-        tracked = int(ok.sum())
+        image = self._resize(gray_HW)
+        px, ok = self._flow(self._image, image, self._pixels_N2, cfg.levels)
+        px, world = px[ok], self._world_N3[ok]
+        self._image, self._pixels_N2, self._world_N3 = image, px.astype(np.float32), world
+        tracked = len(world)
         if tracked < cfg.min_inliers:
             return FlowPose(None, 0, tracked, (time.perf_counter() - t0) * 1000)
-        px = nxt.reshape(-1, 2)[ok].astype(np.float64)
-        pose: np.ndarray | None
-        if cfg.model == "rotation":
-            pose, inliers = self._rotation_pose(ok, px, timestamp)
-        else:
-            pose, inliers = self._pnp_pose(ok, px)
+        centre = self._centre(timestamp)
+        dirs = world - centre
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        R, inl = self._rotation(dirs, self._rays(px.astype(np.float64)))
+        inliers = int(inl.sum())
         if inliers < cfg.min_inliers or inliers < cfg.min_inlier_ratio * tracked:
-            pose = None
+            return FlowPose(None, inliers, tracked, (time.perf_counter() - t0) * 1000)
+        self._pixels_N2, self._world_N3 = self._pixels_N2[inl], world[inl]  # drop what disagreed (people, mismatches)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, centre
         return FlowPose(pose, inliers, tracked, (time.perf_counter() - t0) * 1000)
 
-    def _bearings(self, px_N2: np.ndarray) -> np.ndarray:
+    def _rays(self, px_N2: np.ndarray) -> np.ndarray:
         """Unit viewing rays (N, 3) in the camera frame of flow-image pixels (N, 2)."""
         K = self.K_33
         rays = np.stack([(px_N2[:, 0] - K[0, 2]) / K[0, 0], (px_N2[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(px_N2))], axis=1)
         return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
-    def _rotation_pose(self, ok: np.ndarray, px_new_N2: np.ndarray, timestamp: float) -> tuple[np.ndarray, int]:
-        """Rotation from the reference by 2-ray RANSAC + Kabsch on the rays (the parallax of a few
-        centimetres at 30 Hz is below the flow's noise); the centre moved by the references' velocity."""
+    def _rotation(self, dirs_world_N3: np.ndarray, rays_cam_N3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``world_from_cam`` rotation with ``dirs ≈ R rays``: 2-ray RANSAC, then Kabsch on the inliers."""
         cfg = self.config
-        assert self._pixels_N2 is not None and self._world_from_ref is not None
-        ref = self._bearings(self._pixels_N2.reshape(-1, 2)[ok].astype(np.float64))
-        new = self._bearings(px_new_N2)
-        rng = np.random.default_rng(len(ref))
-        pairs = rng.integers(0, len(ref), size=(cfg.ransac_iterations, 2))
-        R_H = _rotations(np.einsum("hki,hkj->hij", new[pairs], ref[pairs]))  # (H, 3, 3): new ≈ R ref
-        thr = cfg.reprojection_px / self.K_33[0, 0]
-        resid = np.linalg.norm(new.T[None] - R_H @ ref.T, axis=1)  # (H, N) ≈ angle, rad
+        rng = np.random.default_rng(len(rays_cam_N3))
+        pairs = rng.integers(0, len(rays_cam_N3), size=(cfg.ransac_iterations, 2))
+        R_H = _rotations(np.einsum("hki,hkj->hij", dirs_world_N3[pairs], rays_cam_N3[pairs]))
+        thr = cfg.reprojection_px / self.K_33[0, 0]  # radians, about
+        resid = np.linalg.norm(dirs_world_N3.T[None] - R_H @ rays_cam_N3.T, axis=1)  # (H, N)
         inl = resid[int(np.argmax((resid < thr).sum(axis=1)))] < thr
-        new_from_ref = _rotations((new[inl].T @ ref[inl])[None])[0]
-        pose = self._world_from_ref.copy()
-        pose[:3, :3] = self._world_from_ref[:3, :3] @ new_from_ref.T
-        pose[:3, 3] += self._velocity_3 * (timestamp - self._ref_time)
-        return pose, int(inl.sum())
-
-    def _pnp_pose(self, ok: np.ndarray, px_N2: np.ndarray) -> tuple[np.ndarray | None, int]:
-        """PnP-RANSAC on (reference world point, flowed pixel), refined on the inliers."""
-        cfg = self.config
-        assert self._world_N3 is not None and self._world_from_ref is not None
-        world = self._world_N3[ok]
-        cam_from_ref_world = np.linalg.inv(self._world_from_ref)
-        found, rvec, tvec, inl = cv2.solvePnPRansac(
-            world,
-            px_N2,
-            self.K_33,
-            self.dist,
-            rvec=cv2.Rodrigues(cam_from_ref_world[:3, :3])[0],
-            tvec=cam_from_ref_world[:3, 3].reshape(3, 1).copy(),
-            useExtrinsicGuess=True,
-            iterationsCount=cfg.ransac_iterations,
-            reprojectionError=cfg.reprojection_px,
-            confidence=0.999,
-        )
-        inliers = 0 if inl is None else int(len(inl))
-        if not found or inliers < 4:
-            return None, inliers
-        idx = inl.ravel()
-        rvec, tvec = cv2.solvePnPRefineLM(world[idx], px_N2[idx], self.K_33, self.dist, rvec, tvec)
-        cam_from_world = np.eye(4)
-        cam_from_world[:3, :3] = cv2.Rodrigues(rvec)[0]
-        cam_from_world[:3, 3] = tvec.ravel()
-        if not np.isfinite(cam_from_world).all():
-            return None, 0
-        return np.linalg.inv(cam_from_world), inliers
+        return _rotations((dirs_world_N3[inl].T @ rays_cam_N3[inl])[None])[0], inl
 
 
 def _rotations(cov_H33: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ Three threads share the CPU:
   (:class:`~aceslam.slam.flow.FlowTracker`, a few ms), then offers it to extraction;
 * the **extraction** thread turns the newest offered frame into features (~100 ms on a CPU core;
   frames offered meanwhile are replaced, at most ``realtime_max_fps`` are taken);
-* the **SLAM loop** (the caller's thread) tracks those against the map and maps in between; each
+* the **SLAM loop** (its own thread) tracks those against the map and maps in between; each
   frame it tracks becomes the flow tracker's next reference.
 
 So every frame gets a pose within milliseconds of arriving (unless flow fails: "no pose" is
@@ -17,6 +17,7 @@ recorded), and the frames SLAM takes get a second, map-tracked pose later.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import OrderedDict
@@ -131,6 +132,19 @@ class CameraRate:
         return p
 
 
+def _be_nicer(increment: int) -> None:
+    """Lower this thread's CPU priority (Linux: per thread; elsewhere a no-op). Why: the camera
+    thread must pose each frame within a frame interval, while extraction and mapping only lose
+    throughput when they wait; raising one's own niceness needs no privileges."""
+    if increment <= 0 or not hasattr(os, "setpriority"):
+        return
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
+    except OSError as e:  # e.g. a sandbox without setpriority: run at equal priority
+        log.debug("cannot lower thread priority: %s", e)
+
+
 def run_camera_rate(
     sequence: RGBDSequence,
     loop: SlamLoop,
@@ -152,7 +166,7 @@ def run_camera_rate(
         last_offered = -np.inf
         i = 0
         try:
-            while i < len(rel):
+            while i < len(rel) and not slot.closed:  # closed early: the SLAM thread failed
                 now = time.perf_counter() - start
                 if now < rel[i]:
                     time.sleep(min(rel[i] - now, 0.05))
@@ -178,6 +192,7 @@ def run_camera_rate(
 
     def extraction_thread() -> None:
         torch.set_num_threads(max(1, config.features.num_threads))  # per calling thread (OpenMP)
+        _be_nicer(config.flow.worker_nice)
         idle_work = config.realtime_async_window  # prepare the next mapping window while idle
         try:
             while not slot.drained:
@@ -194,18 +209,25 @@ def run_camera_rate(
         if mailbox.error is None:
             mailbox.close()
 
+    def slam_thread() -> None:
+        torch.set_num_threads(1)
+        _be_nicer(config.flow.worker_nice)
+        try:
+            loop.run_threaded(mailbox)
+        except BaseException as e:
+            mailbox.close(e)
+        finally:
+            slot.close()
+
     threads = [
         threading.Thread(target=camera_thread, name="aceslam-camera", daemon=True),
         threading.Thread(target=extraction_thread, name="aceslam-extraction", daemon=True),
+        threading.Thread(target=slam_thread, name="aceslam-slam", daemon=True),
     ]
     for t in threads:
         t.start()
-    try:
-        loop.run_threaded(mailbox)
-    finally:
-        slot.close()
-        for t in threads:
-            t.join()
+    for t in threads:
+        t.join()
     wall = time.perf_counter() - start
     if mailbox.error is not None:
         raise mailbox.error

@@ -20,32 +20,43 @@ def scene():
     return SyntheticSequence(preset("demo", num_frames=6, width=320, height=240, fx=262.5, fy=262.5))
 
 
-@pytest.mark.parametrize(("model", "max_cm", "max_deg"), [("rotation", 1.0, 1.0), ("pnp", 0.5, 0.3)])
-def test_flow_poses_the_next_frames(scene, model, max_cm, max_deg):
+def _reference(tracker, scene, i):
+    f = scene.frame(i)
+    gray = to_gray(f.rgb_HW3)
+    points = corners_with_depth(gray, f.depth_HW, scene.intrinsics)
+    return tracker.set_reference(gray, points, scene.ground_truth.world_from_cam_F44[i], f.timestamp)
+
+
+def _error(pose, gt):
+    return 100 * np.linalg.norm(pose[:3, 3] - gt[:3, 3]), rotation_angle_deg(np.linalg.inv(gt[:3, :3]) @ pose[:3, :3])
+
+
+def test_flow_poses_every_frame_with_late_slam_poses(scene):
+    """SLAM poses arrive two frames late, as in real time: frames 2-5 are posed from flow, the
+    rotation measured, the centre moved by the SLAM poses' velocity."""
     gt = scene.ground_truth.world_from_cam_F44
-    tracker = FlowTracker(FlowConfig(model=model), scene.intrinsics)
-    # two references in a row (frames 0 and 1) give the velocity the rotation model moves the centre by
-    for i in (0, 1):
+    tracker = FlowTracker(FlowConfig(), scene.intrinsics)
+    assert _reference(tracker, scene, 0) >= 100
+    for i in range(1, 6):
         f = scene.frame(i)
-        gray = to_gray(f.rgb_HW3)
-        assert tracker.set_reference(gray, corners_with_depth(gray, f.depth_HW, scene.intrinsics), gt[i], f.timestamp) >= 100
-    for i in (2, 3):  # 1/30 and 1/15 s past the reference
-        f = scene.frame(i)
+        if i == 3:  # frame 1's SLAM pose arrives now: its keypoints join, the velocity is known
+            assert _reference(tracker, scene, 1) > 0
         r = tracker.track(to_gray(f.rgb_HW3), f.timestamp)
-        assert r.success and r.inliers >= 30
-        err_cm = 100 * np.linalg.norm(r.world_from_cam[:3, 3] - gt[i][:3, 3])
-        err_deg = rotation_angle_deg(np.linalg.inv(gt[i][:3, :3]) @ r.world_from_cam[:3, :3])
+        assert r.success and r.inliers >= 30, i
+        err_cm, err_deg = _error(r.world_from_cam, gt[i])
+        # before the velocity is known the centre stays at frame 0's (the orbit moves ~1.3 cm a frame,
+        # and the centre's error tilts the points' directions in this 1-2 m room)
+        max_cm, max_deg = (1.5 * i, 1.0) if i < 3 else (1.0, 0.5)
         assert err_cm < max_cm and err_deg < max_deg, (i, err_cm, err_deg)
 
 
 def test_flow_without_reference_or_texture_is_no_pose(scene):
     tracker = FlowTracker(FlowConfig(), scene.intrinsics)
     f = scene.frame(0)
-    assert not tracker.track(to_gray(f.rgb_HW3), f.timestamp).success  # no reference yet
     gray = to_gray(f.rgb_HW3)
-    tracker.set_reference(gray, corners_with_depth(gray, f.depth_HW, scene.intrinsics), np.eye(4), f.timestamp)
-    blank = np.full_like(gray, 128)
-    r = tracker.track(blank, f.timestamp + 0.1)
+    assert not tracker.track(gray, f.timestamp).success  # no SLAM pose yet
+    _reference(tracker, scene, 0)
+    r = tracker.track(np.full_like(gray, 128), f.timestamp + 0.1)  # nothing to follow
     assert not r.success and r.world_from_cam is None
 
 
