@@ -149,7 +149,7 @@ class LiveSlam:
             torch.manual_seed(config.seed)
             self.system = AceSlam(config, descriptor_dim, device)
         self._loop = SlamLoop(self.system, on_result)
-        self._mailbox = Mailbox()
+        self._mailbox: Mailbox[FrameFeatures] = Mailbox()
         self._error: BaseException | None = None
         self._last_taken_t = -np.inf
         self._min_interval = 1.0 / config.realtime_max_fps if config.realtime_max_fps > 0 else 0.0

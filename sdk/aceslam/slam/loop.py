@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.ransac import RelocResult
@@ -25,24 +26,25 @@ from aceslam.slam.system import AceSlam
 log = logging.getLogger(__name__)
 
 ResultFn = Callable[[FrameResult], None]
+T = TypeVar("T")
 #: how long the idle loop waits for the first frame before checking again (seconds)
 BOOTSTRAP_POLL_S = 0.01
 
 
-class Mailbox:
-    """One-slot handover of frames to the loop's thread.
+class Mailbox(Generic[T]):
+    """One-slot handover between threads (frames to the loop's thread, decoded frames to extraction).
 
     A newer item replaces an unconsumed one (counted in ``replaced``: a skipped frame).
     """
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
-        self._item: FrameFeatures | None = None
+        self._item: T | None = None
         self.closed = False
         self.replaced = 0
         self.error: BaseException | None = None
 
-    def put(self, item: FrameFeatures) -> None:
+    def put(self, item: T) -> None:
         with self._cond:
             if self._item is not None:
                 self.replaced += 1
@@ -55,7 +57,8 @@ class Mailbox:
             self.error = error
             self._cond.notify()
 
-    def take(self, timeout: float | None = None) -> FrameFeatures | None:
+    def take(self, timeout: float | None = None) -> T | None:
+        """The item, waiting up to ``timeout`` s for one (None or 0: do not wait)."""
         with self._cond:
             if self._item is None and timeout and not self.closed:
                 self._cond.wait(timeout)
@@ -95,7 +98,7 @@ class SlamLoop:
         self.timer = system.timer
         self.online: list[FrameResult] = []
         self._on_result = on_result
-        self._mailbox: Mailbox | None = None
+        self._mailbox: Mailbox[FrameFeatures] | None = None
 
     def insert(self, feats: FrameFeatures) -> FrameResult:
         result = self.system.insert(feats)
@@ -116,7 +119,7 @@ class SlamLoop:
             for _ in range(cycles_per_frame):
                 self.cycle()
 
-    def run_threaded(self, mailbox: Mailbox) -> None:
+    def run_threaded(self, mailbox: Mailbox[FrameFeatures]) -> None:
         """Insert frames from ``mailbox`` as they come and cycle while none waits, until it is
         closed and drained (call on the loop's own thread)."""
         self._mailbox = mailbox

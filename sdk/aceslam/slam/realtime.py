@@ -53,38 +53,6 @@ class CameraPose:
     source: str
 
 
-class _Slot:
-    """One-slot handover of the newest decoded frame to the extraction thread (newer replaces older)."""
-
-    def __init__(self) -> None:
-        self._cond = threading.Condition()
-        self._item: tuple[RGBDFrame, np.ndarray] | None = None
-        self.closed = False
-
-    def put(self, frame: RGBDFrame, gray_HW: np.ndarray) -> None:
-        with self._cond:
-            self._item = (frame, gray_HW)
-            self._cond.notify()
-
-    def close(self) -> None:
-        with self._cond:
-            self.closed = True
-            self._cond.notify()
-
-    def take(self, timeout: float | None) -> tuple[RGBDFrame, np.ndarray] | None:
-        """The newest frame and its grey image, waiting up to ``timeout`` s (None: until one comes or it is closed)."""
-        with self._cond:
-            if self._item is None and not self.closed:
-                self._cond.wait(timeout)
-            item, self._item = self._item, None
-            return item
-
-    @property
-    def drained(self) -> bool:
-        with self._cond:
-            return self.closed and self._item is None
-
-
 class CameraRate:
     """The camera thread's state: the flow tracker, recent frames, and every frame's pose."""
 
@@ -157,7 +125,8 @@ def run_camera_rate(
     config = loop.system.config
     stamps = np.asarray(sequence.timestamps_F, dtype=np.float64)
     rel = stamps - stamps[0]
-    mailbox, slot = Mailbox(), _Slot()
+    mailbox: Mailbox[FrameFeatures] = Mailbox()
+    slot: Mailbox[tuple[RGBDFrame, np.ndarray]] = Mailbox()  # the newest decoded frame, for extraction
     min_interval = 1.0 / config.realtime_max_fps if config.realtime_max_fps > 0 else 0.0
     counts = {"offered_unused": 0, "camera_late": 0}
     start = time.perf_counter()
@@ -178,7 +147,7 @@ def run_camera_rate(
                     frame = sequence.frame(i)
                     gray = to_gray(frame.rgb_HW3)
                     camera.pose(frame.timestamp, gray, start + rel[i])
-                    slot.put(frame, gray)
+                    slot.put((frame, gray))
                     last_offered = rel[i]
                 else:  # flow needs the grey image only
                     camera.pose(float(stamps[i]), sequence.gray(i), start + rel[i])
@@ -196,7 +165,7 @@ def run_camera_rate(
         idle_work = config.realtime_async_window  # prepare the next mapping window while idle
         try:
             while not slot.drained:
-                item = slot.take(0.005 if idle_work else None)
+                item = slot.take(0.005 if idle_work else 0.05)
                 if item is not None:
                     features = extract(item[0])
                     camera.remember(features.timestamp, item[1], features)

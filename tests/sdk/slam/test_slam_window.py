@@ -79,9 +79,10 @@ def test_realtime_run_with_and_without_window_preparation(async_window):
     from aceslam.io.synthetic import SyntheticSequence, preset
     from aceslam.slam.runner import run_slam
 
-    # 30 frames over 3 s of wall clock (a camera at 10 Hz): the camera thread's flow and three
-    # threads on a loaded machine still leave the extraction thread idle time
-    seq = Slowed(SyntheticSequence(preset("tiny")), 3.0)
+    # 30 frames over 6 s of wall clock (a camera at 5 Hz): the camera thread's flow and three
+    # threads on a loaded machine (the SLAM thread at lower priority) still leave the map time to
+    # bootstrap and the extraction thread idle time (3 s failed beside a test suite)
+    seq = Slowed(SyntheticSequence(preset("tiny")), 6.0)
     # finalizing is not under test here (and 4000 steps would be most of the run)
     # windows are prepared only once the map exists and between frames: a one-step bootstrap and at
     # most 3 frames/s leave the extraction thread idle time within the 1 s stream even on a loaded
