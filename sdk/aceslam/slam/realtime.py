@@ -128,7 +128,7 @@ def run_camera_rate(
     mailbox: Mailbox[FrameFeatures] = Mailbox()
     slot: Mailbox[tuple[RGBDFrame, np.ndarray]] = Mailbox()  # the newest decoded frame, for extraction
     min_interval = 1.0 / config.realtime_max_fps if config.realtime_max_fps > 0 else 0.0
-    counts = {"offered_unused": 0, "camera_late": 0}
+    counts = {"camera_late": 0}
     start = time.perf_counter()
 
     def camera_thread() -> None:

@@ -2,7 +2,7 @@
 
 ``realtime``: frames arrive at their timestamps by the wall clock. A camera thread decodes each
 one and poses it at once by flow from the newest SLAM-tracked frame; an extraction thread turns
-the newest frame it is offered into features; the tracking/mapping thread (this one) inserts them
+the newest frame it is offered into features; a tracking/mapping thread inserts them
 and runs optimisation cycles in between (see :mod:`aceslam.slam.realtime`).
 
 ``offline``: every frame, in order, with a fixed number of cycles after each: deterministic for a
