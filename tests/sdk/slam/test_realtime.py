@@ -7,6 +7,7 @@ import pytest
 from slowed import Slowed
 
 from aceslam.config import FlowConfig, SlamConfig
+from aceslam.errors import ConfigError
 from aceslam.eval.ate import ate_rmse
 from aceslam.eval.report import camera_rate_summary
 from aceslam.geometry import rotation_angle_deg
@@ -90,3 +91,9 @@ def test_flow_off_poses_only_slam_frames():
     run = run_slam(seq, cfg)
     assert run.camera_poses and all(p.world_from_cam is None for p in run.camera_poses)
     assert len(run.posed_trajectory) == len(run.online_trajectory)
+
+
+@pytest.mark.parametrize("bad", [{"scale": 0.0}, {"max_points": 2}, {"worker_nice": 25}, {"reprojection_px": -1.0}])
+def test_bad_flow_config_is_a_config_error(bad):
+    with pytest.raises(ConfigError, match="flow"):
+        FlowConfig(**bad)
