@@ -16,3 +16,13 @@ if [ $# -ge 1 ] && [ -n "$1" ]; then
 else
   .venv/bin/python -m pip install -q -e .
 fi
+# dev: nerfstudio's own dataparser, so tests read our nerfstudio export back with it. Only the
+# modules that parser imports, --no-deps and outside site-packages (tests put it on PYTHONPATH of
+# a subprocess): nerfstudio's full tree (gsplat, nerfacc, open3d, its own torch pins) is gigabytes.
+case ",${1:-}," in
+  *,dev,*)
+    .venv/bin/python -m pip install -q --no-deps --target .venv/nerfstudio-parser --upgrade \
+      nerfstudio==1.1.5 jaxtyping==0.3.11 viser==1.1.1 msgspec==0.23.0 zstandard==0.26.0 \
+      tensorboard==2.22.0 absl-py==2.5.1
+    ;;
+esac

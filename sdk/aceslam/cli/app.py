@@ -260,6 +260,7 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
     viz = start_viz(args, sequence)  # None without --viz / --viz-save
     if viz is not None:
         kwargs["on_result"] = viz.on_result
+        kwargs["on_camera_pose"] = viz.on_camera_pose
     try:
         run = run_slam(sequence, config, progress=bar, **kwargs)
     finally:

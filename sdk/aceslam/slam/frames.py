@@ -55,6 +55,10 @@ class FrameResult:
     success: bool
     is_keyframe: bool
     static_share: float = 1.0  # share of the dense features not on moving content
+    # where the moving-content mask ran (None otherwise): the dense features' pixels (N, 2) in the
+    # input image and which of them are static (N,) bool; for viewers, never used by SLAM
+    feature_pixels_N2: np.ndarray | None = None
+    static_N: np.ndarray | None = None
 
 
 def static_part(feats: FrameFeatures, frame: Keyframe | None) -> tuple[torch.Tensor, torch.Tensor]:

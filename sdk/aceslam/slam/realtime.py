@@ -53,11 +53,18 @@ class CameraPose:
     source: str
 
 
-class CameraRate:
-    """The camera thread's state: the flow tracker, recent frames, and every frame's pose."""
+CameraPoseFn = Callable[[CameraPose], None]
 
-    def __init__(self, tracker: FlowTracker | None) -> None:
+
+class CameraRate:
+    """The camera thread's state: the flow tracker, recent frames, and every frame's pose.
+
+    ``on_pose(CameraPose)`` is called for each frame on the camera thread, right after its pose
+    (keep it cheap: the next frame waits)."""
+
+    def __init__(self, tracker: FlowTracker | None, on_pose: CameraPoseFn | None = None) -> None:
         self.tracker = tracker
+        self.on_pose = on_pose
         self.poses: list[CameraPose] = []
         # frames SLAM was given, by timestamp: grey image and tracking keypoints (K, 3) camera metres
         self._recent: OrderedDict[float, tuple[np.ndarray, np.ndarray]] = OrderedDict()
@@ -97,6 +104,8 @@ class CameraRate:
     def _record(self, timestamp: float, pose: np.ndarray | None, arrival: float, source: str) -> CameraPose:
         p = CameraPose(len(self.poses), timestamp, pose, (time.perf_counter() - arrival) * 1000, source)
         self.poses.append(p)
+        if self.on_pose is not None:
+            self.on_pose(p)
         return p
 
 

@@ -31,7 +31,7 @@ from aceslam.slam.flow import FlowTracker
 from aceslam.slam.frames import FrameResult, Keyframe, keyframe_trajectory
 from aceslam.slam.loop import ResultFn, SlamLoop
 from aceslam.slam.mapper import StepsFn
-from aceslam.slam.realtime import CameraPose, CameraRate, run_camera_rate
+from aceslam.slam.realtime import CameraPose, CameraPoseFn, CameraRate, run_camera_rate
 from aceslam.slam.system import AceSlam, PoseSource
 from aceslam.timing import StageTimer
 
@@ -123,12 +123,14 @@ def run_slam(
     finalize_progress: StepsFn | None = None,
     poses: PoseSource | None = None,
     on_result: ResultFn | None = None,
+    on_camera_pose: CameraPoseFn | None = None,
 ) -> SlamRun:
     """Run ACE-SLAM on ``sequence`` with ``config`` (mode, device, seed inside).
 
     ``progress(frames passed, total)`` while frames come in; ``finalize_progress(steps done, total)``
     while the map is finalized; ``poses``: where the trained-on poses come from (default: tracking);
-    ``on_result(FrameResult)`` for each inserted frame, on the tracking/mapping thread (keep it cheap).
+    ``on_result(FrameResult)`` for each inserted frame, on the tracking/mapping thread (keep it cheap);
+    ``on_camera_pose(CameraPose)`` in real time for every camera frame, on the camera thread.
     """
     if len(sequence) == 0:
         raise SequenceError(f"sequence {sequence.name!r} has no frames")
@@ -139,7 +141,7 @@ def run_slam(
     system = AceSlam(config, extractor.descriptor_dim, device, timer=timer, poses=poses)
     realtime = config.mode == "realtime"
     tracker = FlowTracker(config.flow, sequence.intrinsics) if realtime and config.flow.enabled else None
-    camera = CameraRate(tracker)
+    camera = CameraRate(tracker, on_camera_pose)
     loop = SlamLoop(system, _both(camera.on_slam_result, on_result) if realtime else on_result)
     # real time: one core for extraction, one for tracking/mapping; offline: the CPUs free now
     threads = 1 if config.mode == "realtime" else cpu_threads(config.cpu_threads)

@@ -116,8 +116,18 @@ class AceSlam:
             frame.world_from_cam = self.poses.pose(feats, frame.world_from_cam)
         if decision.keyframe:
             self.keyframes.append(frame)
+        static_N = None if frame.static_N is None else frame.static_N.detach().cpu().numpy().copy()
         return FrameResult(
-            feats.index, feats.timestamp, pose.copy(), r.inlier_ratio, r.inliers, r.success, decision.keyframe, share
+            feats.index,
+            feats.timestamp,
+            pose.copy(),
+            r.inlier_ratio,
+            r.inliers,
+            r.success,
+            decision.keyframe,
+            share,
+            feats.pixels_N2 if static_N is not None else None,
+            static_N,
         )
 
     def _bootstrap(self, feats: FrameFeatures) -> FrameResult:

@@ -17,9 +17,12 @@ metres):
 | ``metrics/inlier_ratio`` | ``Scalars``: λ, the share of RANSAC inliers | per frame |
 | ``metrics/inliers`` | ``Scalars``: RANSAC inlier count | per frame |
 | ``metrics/static_share`` | ``Scalars``: share of features not on moving content | per frame |
+| ``metrics/pose_latency_ms`` | ``Scalars``: camera frame arrival → its pose (real time only) | per camera frame |
+| ``moving_mask`` | ``SegmentationImage`` on the feature grid: 1 static, 2 moving, 0 no feature | per frame the mask ran |
 | ``summary`` | ``TextDocument`` (markdown): the run's headline numbers | end |
 
-Timelines: ``frame`` (the frame's index in the input) and ``time`` (seconds since the first frame).
+Timelines: ``frame`` (the frame's index in the input) and ``time`` (seconds since the first frame);
+the camera thread's latency series is on ``time`` only (it runs ahead of the SLAM frames).
 What is logged "at the end" is logged at the last frame's time.
 
 :meth:`RerunLogger.on_result` is meant as ``run_slam``'s ``on_result`` callback: it runs on the
@@ -41,6 +44,7 @@ from aceslam.geometry import invert_pose
 from aceslam.io.camera import Intrinsics
 from aceslam.io.trajectory import Trajectory
 from aceslam.slam.frames import FrameResult
+from aceslam.slam.realtime import CameraPose
 from aceslam.viz.recording import import_rerun
 
 log = logging.getLogger(__name__)
@@ -53,6 +57,7 @@ KEYFRAMES = "world/keyframes"
 KEYFRAME_TRAJECTORY = "world/keyframes/trajectory"
 MAP_POINTS = "world/map/points"
 METRICS = "metrics"
+MOVING_MASK = "moving_mask"
 SUMMARY = "summary"
 
 #: keyframe images are downscaled to this width (pixels) before JPEG encoding
@@ -63,6 +68,8 @@ FRUSTUM_DEPTH_M = 0.1
 #: largest ground-truth to first-frame timestamp difference for anchoring (seconds)
 GT_ANCHOR_MAX_DT_S = 0.02
 POINT_RADIUS_M = 0.004
+#: mask cell (input pixels) when the feature grid cannot be read off the pixels (no two neighbours)
+MASK_CELL_PX = 16
 LINE_RADIUS_M = 0.003
 # RGB
 _ONLINE_RGB = (40, 110, 230)
@@ -94,8 +101,13 @@ class RerunLogger:
         self.rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
         if intrinsics is not None:
             self.rec.log(f"{CAMERA}/image", self._pinhole(intrinsics), static=True)
-        for name in ("inlier_ratio", "inliers", "static_share"):
+        for name in ("inlier_ratio", "inliers", "static_share", "pose_latency_ms"):
             self.rec.log(f"{METRICS}/{name}", rr.SeriesLines(names=name), static=True)
+        self.rec.log(
+            MOVING_MASK,
+            rr.AnnotationContext([(0, "no feature", (0, 0, 0)), (1, "static", (90, 90, 90)), (2, "moving", (230, 40, 40))]),
+            static=True,
+        )
 
     # -- time ---------------------------------------------------------------------------------
     def _set_time(self, frame_index: int, timestamp: float) -> None:
@@ -148,6 +160,33 @@ class RerunLogger:
         if result.is_keyframe:
             self.rec.log(keyframe_path(result.index), self._transform(result.world_from_cam))
             self._keyframe_pinhole(result.index)
+        if result.feature_pixels_N2 is not None and result.static_N is not None:
+            self.rec.log(MOVING_MASK, rr.SegmentationImage(self._mask(result.feature_pixels_N2, result.static_N)))
+
+    def on_camera_pose(self, pose: CameraPose) -> None:
+        """``run_slam``'s real-time ``on_camera_pose``, on the camera thread: the pose latency of
+        each posed frame (Rerun's time is per thread, so this does not disturb ``on_result``)."""
+        if pose.world_from_cam is None:
+            return
+        if self.t0 is None:
+            self.t0 = pose.timestamp
+        self.rec.set_time("time", duration=float(pose.timestamp - self.t0))
+        self.rec.log(f"{METRICS}/pose_latency_ms", self.rr.Scalars(float(pose.latency_ms)))
+
+    def _mask(self, pixels_N2: np.ndarray, static_N: np.ndarray) -> np.ndarray:
+        """(rows, cols) uint8 class ids on the dense feature grid (its cell read off the pixels)."""
+        # the grid's cell: the smallest step between feature columns or rows (two neighbours suffice)
+        steps = np.concatenate([np.diff(np.unique(np.round(pixels_N2[:, k], 1))) for k in (0, 1)])
+        cell = float(steps[steps > 0.5].min()) if (steps > 0.5).any() else float(MASK_CELL_PX)
+        if self.intrinsics is not None:
+            width, height = self.intrinsics.width, self.intrinsics.height
+        else:
+            width, height = (int(pixels_N2[:, k].max()) + 1 if len(pixels_N2) else 1 for k in (0, 1))
+        mask = np.zeros((int(np.ceil(height / cell)), int(np.ceil(width / cell))), np.uint8)
+        rows = np.clip((pixels_N2[:, 1] / cell).astype(int), 0, mask.shape[0] - 1)
+        cols = np.clip((pixels_N2[:, 0] / cell).astype(int), 0, mask.shape[1] - 1)
+        mask[rows, cols] = np.where(static_N, 1, 2)
+        return mask
 
     def _keyframe_pinhole(self, frame_index: int) -> None:
         if self.intrinsics is not None and frame_index not in self._pinholes:

@@ -51,7 +51,8 @@ def check_display() -> None:
 
 def default_blueprint(rr: ModuleType) -> Any:
     """The layout a recording opens with: the 3D world (trajectories, frusta, map points) beside
-    λ / static share, the inlier count and the summary (entity paths: :mod:`aceslam.viz.logger`)."""
+    λ / static share, the inlier count, the pose latency, the moving-content mask and the summary
+    (entity paths: :mod:`aceslam.viz.logger`; a view whose entities a run lacks stays empty)."""
     rrb = rr.blueprint
     side = rrb.Vertical(
         rrb.TimeSeriesView(
@@ -60,6 +61,8 @@ def default_blueprint(rr: ModuleType) -> Any:
             contents=["metrics/inlier_ratio", "metrics/static_share"],
         ),
         rrb.TimeSeriesView(name="inliers", origin="metrics", contents=["metrics/inliers"]),
+        rrb.TimeSeriesView(name="pose latency (ms)", origin="metrics", contents=["metrics/pose_latency_ms"]),
+        rrb.Spatial2DView(name="moving content", origin="moving_mask"),
         rrb.TextDocumentView(name="summary", origin="summary"),
     )
     return rrb.Blueprint(

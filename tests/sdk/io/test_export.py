@@ -1,8 +1,12 @@
-"""nerfstudio and COLMAP exports of a run folder, read back (COLMAP with pycolmap's own reader)."""
+"""nerfstudio and COLMAP exports of a run folder, read back with the tools' own readers (nerfstudio's
+dataparser, pycolmap)."""
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -66,6 +70,64 @@ def test_nerfstudio(run_dir: Path, tmp_path: Path) -> None:
         depth_mm = cv2.imread(str(out / frame["depth_file_path"]), cv2.IMREAD_UNCHANGED)
         assert depth_mm.dtype == np.uint16
         np.testing.assert_allclose(depth_mm / 1000.0, seq.frame(i).depth_HW, atol=5e-4)
+
+
+#: nerfstudio's dataparser, installed by ``scripts/install.sh dev`` beside the venv's site-packages
+NERFSTUDIO_PARSER = Path(sys.prefix) / "nerfstudio-parser"
+_PARSE = """
+import json, sys
+from pathlib import Path
+from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
+# as exported: no re-orientation, re-centring or re-scaling, every frame in the split
+config = NerfstudioDataParserConfig(
+    data=Path(sys.argv[1]), downscale_factor=1, orientation_method="none", center_method="none",
+    auto_scale_poses=False, scale_factor=1.0, train_split_fraction=1.0, load_3D_points=False,
+)
+out = config.setup().get_dataparser_outputs("train")
+c = out.cameras
+print(json.dumps({
+    "images": [str(p) for p in out.image_filenames],
+    "depths": [str(p) for p in out.metadata["depth_filenames"]],
+    "depth_unit_scale": out.metadata["depth_unit_scale_factor"],
+    "K": [[c.fx[i].item(), c.fy[i].item(), c.cx[i].item(), c.cy[i].item()] for i in range(len(c))],
+    "size": [[c.width[i].item(), c.height[i].item()] for i in range(len(c))],
+    "type": [c.camera_type[i].item() for i in range(len(c))],
+    "distortion": c.distortion_params.tolist(),
+    "camera_to_worlds": c.camera_to_worlds.tolist(),
+}))
+"""
+
+
+def _nerfstudio_reads(folder: Path) -> dict:
+    """nerfstudio's own dataparser on an export folder, in a subprocess (its modules stay out of ours)."""
+    if not (NERFSTUDIO_PARSER / "nerfstudio").is_dir():
+        pytest.skip(f"nerfstudio's parser is not installed in {NERFSTUDIO_PARSER} (scripts/install.sh dev)")
+    env = {**os.environ, "PYTHONPATH": str(NERFSTUDIO_PARSER)}
+    done = subprocess.run([sys.executable, "-c", _PARSE, str(folder)], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_nerfstudio_dataparser_reads_the_export(run_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "ns"
+    meta = json.loads(export_nerfstudio(run_dir, out).read_text())
+    got = _nerfstudio_reads(out)
+    assert [Path(p) for p in got["images"]] == [out / f["file_path"] for f in meta["frames"]]
+    assert [Path(p) for p in got["depths"]] == [out / f["depth_file_path"] for f in meta["frames"]]
+    assert got["depth_unit_scale"] == pytest.approx(1e-3)  # our depth PNGs are millimetres
+    assert got["K"] == [[meta["fl_x"], meta["fl_y"], meta["cx"], meta["cy"]]] * 3
+    assert got["size"] == [[meta["w"], meta["h"]]] * 3
+    assert got["type"] == [1] * 3  # CameraType.PERSPECTIVE (OPENCV)
+    ours = np.asarray([f["transform_matrix"] for f in meta["frames"]])[:, :3]
+    np.testing.assert_allclose(np.asarray(got["camera_to_worlds"]), ours, atol=1e-6)
+    assert np.abs(np.asarray(got["distortion"])).max() == 0
+
+
+def test_nerfstudio_dataparser_reads_the_distortion(tmp_path: Path) -> None:
+    run, frames = _run_with_distortion(tmp_path, (0.1, -0.05, 0.001, 0.002, 0.01))
+    got = _nerfstudio_reads(export_nerfstudio(run, tmp_path / "ns", frames=frames).parent)
+    # nerfstudio's order: k1, k2, k3, k4, p1, p2
+    np.testing.assert_allclose(got["distortion"][0], [0.1, -0.05, 0.01, 0.0, 0.001, 0.002], atol=1e-7)
 
 
 def _run_with_distortion(folder: Path, dist: tuple[float, ...]) -> tuple[Path, Path]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 from slowed import Slowed
@@ -66,9 +68,11 @@ def test_realtime_run_poses_frames_between_slam_frames():
     cfg = SlamConfig(mode="realtime", realtime_max_fps=3.0 / 8).with_overrides(
         mapping={"bootstrap_steps": 1}, finalize={"steps": 0}
     )
-    run = run_slam(seq, cfg)
+    seen = []  # on_camera_pose: on the camera thread, as each frame is posed
+    run = run_slam(seq, cfg, on_camera_pose=lambda p: seen.append((p, threading.current_thread().name)))
     # every frame was posed on arrival, found without a pose, or passed while the camera was busy
     assert len(run.camera_poses) + run.camera_late == len(seq)
+    assert [p for p, _ in seen] == run.camera_poses and {t for _, t in seen} == {"aceslam-camera"}
     stamps = [p.timestamp for p in run.camera_poses]
     assert stamps == sorted(stamps) and all(p.latency_ms >= 0 for p in run.camera_poses)
     flow = [p for p in run.camera_poses if p.source == "flow"]

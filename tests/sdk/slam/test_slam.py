@@ -71,8 +71,14 @@ def test_moving_content_is_masked_out_of_the_map():
     # the person covers ~22% of the features of the frames it is in
     assert precision > max(0.4, 2 * on.mean()) and recall > 0.5, (precision, recall, on.mean())
     assert ate_rmse(gt, run.keyframe_trajectory).rmse_m < 0.05
-    # the results say how much of each frame moved
+    # the results say how much of each frame moved, and where (for viewers)
     assert any(r.static_share < 1.0 for r in run.online)
+    for r in run.online:
+        if r.static_N is None:
+            assert r.static_share == 1.0 and r.feature_pixels_N2 is None
+        else:
+            assert r.feature_pixels_N2 is not None and r.feature_pixels_N2.shape == (len(r.static_N), 2)
+            assert r.static_share == pytest.approx(r.static_N.mean())
 
 
 def test_an_injected_pose_source_sets_the_poses_the_map_trains_on():

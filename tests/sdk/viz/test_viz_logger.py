@@ -13,6 +13,7 @@ from aceslam.eval.outputs import write_ply
 from aceslam.io.camera import Intrinsics
 from aceslam.io.trajectory import poses_from_list
 from aceslam.slam.frames import FrameResult
+from aceslam.slam.realtime import CameraPose
 from aceslam.viz import logger as L
 from aceslam.viz.recording import import_rerun, open_recording
 from aceslam.viz.run_outputs import nearest_indices, read_ply
@@ -29,10 +30,35 @@ def _pose(i: int) -> np.ndarray:
     return T
 
 
+MASKED = (3, 5)  # frames whose moving-content mask ran
+# a dense feature grid of 16-px cells (their centres), the left quarter of the image moving
+GRID_N2 = np.stack(np.meshgrid(np.arange(8.0, 640, 16), np.arange(8.0, 480, 16)), -1).reshape(-1, 2).astype(np.float32)
+STATIC_N = GRID_N2[:, 0] >= 160
+
+
 def _results() -> list[FrameResult]:
     return [
-        FrameResult(i, 100.0 + i / 30, _pose(i), 0.5 + 0.01 * i, 200 + i, True, i in KEYFRAMES, 1.0 - 0.02 * i)
+        FrameResult(
+            i,
+            100.0 + i / 30,
+            _pose(i),
+            0.5 + 0.01 * i,
+            200 + i,
+            True,
+            i in KEYFRAMES,
+            1.0 - 0.02 * i,
+            GRID_N2 if i in MASKED else None,
+            STATIC_N if i in MASKED else None,
+        )
         for i in range(N_FRAMES)
+    ]
+
+
+def _camera_poses() -> list[CameraPose]:
+    """Three camera frames per SLAM frame; every fourth had no pose."""
+    return [
+        CameraPose(j, 100.0 + j / 90, None if j % 4 == 3 else _pose(j // 3), 5.0 + j, "none" if j % 4 == 3 else "flow")
+        for j in range(3 * N_FRAMES)
     ]
 
 
@@ -44,6 +70,8 @@ def test_logger_writes_the_expected_entities(tmp_path: Path, rrd_rows, entities_
     assert not logger.log_ground_truth(gt, 5.0)  # no pose near that time: not shown
     for r in _results():
         logger.on_result(r)
+    for p in _camera_poses():
+        logger.on_camera_pose(p)
     logger.log_keyframes(np.array(KEYFRAMES), np.stack([_pose(i) for i in KEYFRAMES]))
     rgb = np.full((480, 640, 3), 128, np.uint8)
     assert logger.log_keyframe_images((i, rgb) for i in KEYFRAMES) == len(KEYFRAMES)
@@ -59,6 +87,10 @@ def test_logger_writes_the_expected_entities(tmp_path: Path, rrd_rows, entities_
     assert rows["/world/online/trajectory", "LineStrips3D:strips"] == N_FRAMES
     for name in ("inlier_ratio", "inliers", "static_share"):
         assert rows[f"/metrics/{name}", "Scalars:scalars"] == N_FRAMES, name
+    posed = sum(p.world_from_cam is not None for p in _camera_poses())
+    assert rows["/metrics/pose_latency_ms", "Scalars:scalars"] == posed == 23
+    assert rows["/moving_mask", "SegmentationImage:buffer"] == len(MASKED)
+    assert rows["/moving_mask", "AnnotationContext:context"] == 1
     assert rows["/world/ground_truth", "LineStrips3D:strips"] == 1
     kf_paths = {f"/{L.keyframe_path(i)}" for i in KEYFRAMES}
     assert entities_with(rows, "/world/keyframes/kf_", "Transform3D:translation") == kf_paths
@@ -74,6 +106,16 @@ def test_logger_writes_the_expected_entities(tmp_path: Path, rrd_rows, entities_
     from rerun.chunk import RrdReader
 
     assert len(RrdReader(path).blueprints()) == 1  # the default layout travels with the recording
+
+
+def test_moving_mask_is_the_feature_grid(tmp_path: Path) -> None:
+    logger = L.RerunLogger(open_recording("mask", save_path=tmp_path / "m.rrd"), K, t0=100.0)
+    mask = logger._mask(GRID_N2, STATIC_N)
+    assert mask.shape == (30, 40)  # 480 / 16, 640 / 16: the cell is read off the pixels
+    assert (mask[:, :10] == 2).all() and (mask[:, 10:] == 1).all()
+    holes = logger._mask(GRID_N2[::2], STATIC_N[::2])  # every other feature (no depth elsewhere)
+    assert (holes == 0).sum() == len(GRID_N2) // 2
+    logger.close()
 
 
 def test_ply_round_trip_and_bad_files(tmp_path: Path) -> None:
