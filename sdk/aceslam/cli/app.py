@@ -257,7 +257,7 @@ def _run_and_report(sequence, args: argparse.Namespace) -> int:
     kwargs: dict = {"finalize_progress": final_bar} if with_final_bar else {}
     from aceslam.cli.view import finish_viz, start_viz
 
-    viz = start_viz(args, sequence)  # None without --viz / --viz-save
+    viz = start_viz(args, sequence, config)  # None without --viz / --viz-save
     if viz is not None:
         kwargs["on_result"] = viz.on_result
         kwargs["on_camera_pose"] = viz.on_camera_pose

@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from aceslam.config import SlamConfig
 from aceslam.errors import InputError
 from aceslam.io.sequence import RGBDSequence
 from aceslam.viz.logger import RerunLogger
@@ -47,13 +48,19 @@ def check_viz_options(args: argparse.Namespace) -> None:
         check_display()
 
 
-def start_viz(args: argparse.Namespace, sequence: RGBDSequence) -> RerunLogger | None:
-    """A logger for the run on ``sequence`` (ground truth logged), or None without ``--viz`` / ``--viz-save``."""
+def start_viz(args: argparse.Namespace, sequence: RGBDSequence, config: SlamConfig) -> RerunLogger | None:
+    """A logger for the run of ``config`` on ``sequence`` (ground truth logged), or None without ``--viz`` / ``--viz-save``."""
     from aceslam.viz.recording import open_recording
 
     if not (args.viz or args.viz_save is not None):
         return None
-    rec = open_recording(sequence.name, spawn=args.viz, save_path=args.viz_save)
+    rec = open_recording(
+        sequence.name,
+        spawn=args.viz,
+        save_path=args.viz_save,
+        latency=config.mode == "realtime",
+        moving_mask=config.moving.threshold_m > 0,
+    )
     t0 = float(sequence.timestamps_F[0])
     logger = RerunLogger(rec, sequence.intrinsics, t0=t0)
     if sequence.ground_truth is not None:

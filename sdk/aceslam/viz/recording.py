@@ -49,22 +49,25 @@ def check_display() -> None:
         )
 
 
-def default_blueprint(rr: ModuleType) -> Any:
+def default_blueprint(rr: ModuleType, latency: bool = False, moving_mask: bool = False) -> Any:
     """The layout a recording opens with: the 3D world (trajectories, frusta, map points) beside
-    λ / static share, the inlier count, the pose latency, the moving-content mask and the summary
-    (entity paths: :mod:`aceslam.viz.logger`; a view whose entities a run lacks stays empty)."""
+    λ / static share, the inlier count and the summary, and where the run has them (``latency``:
+    real time; ``moving_mask``: the moving-content mask is on) the pose latency and the mask
+    (entity paths: :mod:`aceslam.viz.logger`)."""
     rrb = rr.blueprint
-    side = rrb.Vertical(
+    views = [
         rrb.TimeSeriesView(
             name="inlier ratio λ, static share",
             origin="metrics",
             contents=["metrics/inlier_ratio", "metrics/static_share"],
         ),
         rrb.TimeSeriesView(name="inliers", origin="metrics", contents=["metrics/inliers"]),
-        rrb.TimeSeriesView(name="pose latency (ms)", origin="metrics", contents=["metrics/pose_latency_ms"]),
-        rrb.Spatial2DView(name="moving content", origin="moving_mask"),
-        rrb.TextDocumentView(name="summary", origin="summary"),
-    )
+    ]
+    if latency:
+        views.append(rrb.TimeSeriesView(name="pose latency (ms)", origin="metrics", contents=["metrics/pose_latency_ms"]))
+    if moving_mask:
+        views.append(rrb.Spatial2DView(name="moving content", origin="moving_mask"))
+    side = rrb.Vertical(*views, rrb.TextDocumentView(name="summary", origin="summary"))
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Spatial3DView(name="world", origin="world"), side, column_shares=[3, 1]),
         rrb.BlueprintPanel(state="collapsed"),
@@ -73,9 +76,12 @@ def default_blueprint(rr: ModuleType) -> Any:
     )
 
 
-def open_recording(recording_name: str, spawn: bool = False, save_path: Path | None = None) -> Any:
+def open_recording(
+    recording_name: str, spawn: bool = False, save_path: Path | None = None, latency: bool = False, moving_mask: bool = False
+) -> Any:
     """A ``rerun.RecordingStream`` named ``recording_name`` that streams to a spawned (or already
-    running) viewer when ``spawn``, and/or writes ``save_path`` (an ``.rrd``). At least one is needed."""
+    running) viewer when ``spawn``, and/or writes ``save_path`` (an ``.rrd``). At least one is needed.
+    ``latency`` / ``moving_mask``: the layout shows those views (see :func:`default_blueprint`)."""
     if not spawn and save_path is None:
         raise InputError("a recording needs a viewer (--viz) or a file (--viz-save FILE.rrd)")
     if spawn:
@@ -92,6 +98,6 @@ def open_recording(recording_name: str, spawn: bool = False, save_path: Path | N
         # the port is reused, as rr.spawn does)
         rr.spawn(executable_path=_viewer_executable(), connect=False, recording=rec)
         sinks.append(rr.GrpcSink())
-    rec.set_sinks(*sinks, default_blueprint=default_blueprint(rr))
+    rec.set_sinks(*sinks, default_blueprint=default_blueprint(rr, latency, moving_mask))
     log.info("Rerun recording %r: %s", recording_name, ", ".join(type(s).__name__ for s in sinks))
     return rec

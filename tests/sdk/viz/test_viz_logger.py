@@ -152,3 +152,14 @@ def test_viewer_without_a_display_is_an_input_error(monkeypatch, tmp_path: Path)
         open_recording("x", spawn=True)
     with pytest.raises(InputError, match="needs a viewer"):
         open_recording("x")
+
+
+@pytest.mark.parametrize(
+    ("latency", "moving_mask", "extra"),
+    [(False, False, []), (True, False, ["pose latency (ms)"]), (True, True, ["pose latency (ms)", "moving content"])],
+)
+def test_layout_shows_the_views_a_run_has(latency: bool, moving_mask: bool, extra: list[str]) -> None:
+    from aceslam.viz.recording import default_blueprint
+
+    side = default_blueprint(import_rerun(), latency, moving_mask).root_container.contents[1]
+    assert [v.name for v in side.contents] == ["inlier ratio λ, static share", "inliers", *extra, "summary"]
