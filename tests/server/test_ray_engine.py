@@ -81,6 +81,27 @@ def test_answers_equal_the_local_engine_on_several_maps(ray_env, local_env, sign
         torch.set_num_threads(threads)
 
 
+def test_64_maps_spread_over_the_replicas_answer_as_the_local_engine(ray_env, ray_serve, local_env, signer, trained_map):
+    """Done-when of issue 21: 64 maps, queries spread over them (each map three times, in an order
+    that keeps evicting: 2 replicas hold at most 2 maps each), every answer the local engine's."""
+    maps = [trained_map.data] + [tiny_map(signer.private_key, seed=100 + s) for s in range(63)]
+    real = [features_to_query(f) for f in list(trained_map.held_out.values())[:3]]
+    ids = [(_upload(ray_env, data), _upload(local_env, data)) for data in maps]
+    before = sum(s["loads"] for s in ray_serve.replica_stats())
+    order = np.random.default_rng(0).permutation(np.repeat(np.arange(len(maps)), 3))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the replicas (torch_threads=1): the same float sums
+    try:
+        for n, k in enumerate(order):
+            body = real[n % 3] if k == 0 else encode_rgbd_query(*random_query_arrays(300, seed=int(k)))
+            _same(_answer(_post(ray_env, ids[k][0], body)), _answer(_post(local_env, ids[k][1], body)))
+    finally:
+        torch.set_num_threads(threads)
+    stats = ray_serve.replica_stats()
+    assert len(stats) == REPLICAS and all(len(s["maps"]) <= MAPS_PER_REPLICA for s in stats), stats
+    assert sum(s["loads"] for s in stats) - before >= len(maps)  # every map was loaded, most of them again
+
+
 def _metric(text: str, name: str) -> float:
     return float(next(line.split()[-1] for line in text.splitlines() if line.startswith(name + " ")))
 
