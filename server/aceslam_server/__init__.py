@@ -11,7 +11,7 @@ The wire protocol (binary requests, JSON models) is the light client's
     ├── StorageError      (storage/)     the storage cannot be opened as configured (the CLI prints one line)
     │   ├── StorageUnavailableError      the database cannot be reached (answered 503 storage_unavailable)
     │   └── SchemaVersionError           the database's schema is newer than this code
-    └── SettingsError     (cli.py)       a bad ACESLAM_* value (+ ValueError; the CLI prints one line)
+    └── SettingsError     (settings.py)  a bad ACESLAM_* value (+ ValueError; the CLI prints one line)
 
 ``errors.py`` is the one place where failures become HTTP statuses: these, the SDK's
 ``AceSlamError`` tree, the protocol's ``WireError`` (by code), request validation; anything else

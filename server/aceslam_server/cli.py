@@ -13,12 +13,8 @@ import logging
 import sys
 from pathlib import Path
 
-from . import AceSlamServerError
+from .settings import SettingsError
 from .storage.base import StorageError
-
-
-class SettingsError(AceSlamServerError, ValueError):
-    """A bad ``ACESLAM_*`` value, as one line."""
 
 
 def _settings(args: argparse.Namespace):
@@ -188,7 +184,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # `python -m aceslam_server.cli`: run the package's module, whose SettingsError other modules raise
-    from aceslam_server.cli import main as package_main
-
-    sys.exit(package_main())
+    sys.exit(main())

@@ -45,7 +45,7 @@ from .compute import LoadedMap, Localizer, MapKey, Outcome
 from .errors import WIRE_STATUS, ProblemError, sdk_status
 from .metrics import Metrics
 from .service import Services, load_map
-from .settings import Settings
+from .settings import Settings, SettingsError
 from .storage import MapRecord, open_storage
 
 log = logging.getLogger(__name__)
@@ -231,8 +231,6 @@ def initial_replicas(settings: Settings) -> int:
     s = settings
     initial = s.ray_initial_replicas or s.ray_min_replicas
     if not s.ray_min_replicas <= initial <= s.ray_max_replicas:
-        from .cli import SettingsError
-
         raise SettingsError("need ACESLAM_RAY_MIN_REPLICAS <= ACESLAM_RAY_INITIAL_REPLICAS <= ACESLAM_RAY_MAX_REPLICAS")
     return initial
 

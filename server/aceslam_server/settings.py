@@ -16,7 +16,13 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from aceslam.config import QUERY_REFINE_ITERATIONS
 
+from . import AceSlamServerError
+
 MB = 1024 * 1024
+
+
+class SettingsError(AceSlamServerError, ValueError):
+    """A bad ``ACESLAM_*`` value, as one line."""
 
 
 class Settings(BaseSettings):
