@@ -41,7 +41,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "examples"), str(ROOT / "tests" / "server")]
-from _common import die_with_parent, stop_process_group  # noqa: E402
+from _common import die_with_parent, stop_process_group, wait_healthy  # noqa: E402
 from aceslam.artifact import build_artifact, generate_keypair, load_private_key, serialize  # noqa: E402
 from aceslam.config import HeadConfig, SlamConfig  # noqa: E402
 from aceslam.features.extractors import XFeatDense, sha256_file, xfeat_weights_path  # noqa: E402
@@ -135,20 +135,6 @@ def prepare(settings: Settings, signer_pub: Path) -> str:
         storage.close()
 
 
-def wait_healthy(url: str, proc: subprocess.Popen | None = None, timeout_s: float = 300) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc is not None and proc.poll() is not None:
-            raise RuntimeError(f"server exited with {proc.returncode}")
-        try:
-            if httpx.get(url + "/v1/health", timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    raise RuntimeError(f"{url} not healthy in {timeout_s} s")
-
-
 def start_local(data_dir: Path, key_pub: Path) -> tuple[Engine, subprocess.Popen]:
     from server_helpers import free_port
 
@@ -161,7 +147,7 @@ def start_local(data_dir: Path, key_pub: Path) -> tuple[Engine, subprocess.Popen
         cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=die_with_parent()
     )
     url = f"http://127.0.0.1:{port}"
-    wait_healthy(url, proc)
+    wait_healthy(url, proc, 300)
     return Engine("local", url, key), proc
 
 
@@ -178,7 +164,7 @@ def deploy_ray(data_dir: Path, replicas: int, port: int) -> str:
     if APP_NAME in serve.status().applications:
         serve.delete(APP_NAME)
     url = deploy(ray_settings(data_dir, replicas), "127.0.0.1", port)
-    wait_healthy(url)
+    wait_healthy(url, None, 300)
     return url
 
 

@@ -134,25 +134,28 @@ def local_server(data_dir: Path | None = None, timeout_s: float = 900.0, extra_e
                 preexec_fn=die_with_parent(),
             )
         try:
-            _wait_healthy(url, proc, data_dir / "server.log", timeout_s)
+            wait_healthy(url, proc, timeout_s, data_dir / "server.log")
             yield LocalServer(url, key, data_dir, proc.pid)
         finally:
             stop_process_group(proc)
 
 
-def _wait_healthy(url: str, proc: subprocess.Popen, log_path: Path, timeout_s: float) -> None:
+def wait_healthy(url: str, proc: subprocess.Popen | None, timeout_s: float, log_path: Path | None = None) -> None:
+    """Poll ``GET url/v1/health`` until it answers 200; ``ExampleError`` when ``proc`` (the server,
+    if ours) exits first (with the last line of ``log_path``) or ``timeout_s`` passes."""
+    where = f" (log: {log_path})" if log_path is not None else ""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            tail = log_path.read_text(errors="replace").strip().splitlines()[-1:] or ["(no output)"]
-            raise ExampleError(f"the local server exited ({proc.returncode}): {tail[0]} (log: {log_path})")
+        if proc is not None and proc.poll() is not None:
+            lines = log_path.read_text(errors="replace").strip().splitlines()[-1:] if log_path is not None else []
+            raise ExampleError(f"the server exited ({proc.returncode}): {(lines or ['(no output)'])[0]}{where}")
         try:
             if httpx.get(url + "/v1/health", timeout=1.0).status_code == 200:
                 return
         except httpx.HTTPError:
             pass
         time.sleep(0.2)
-    raise ExampleError(f"the local server did not answer within {timeout_s:.0f} s (log: {log_path})")
+    raise ExampleError(f"the server at {url} did not answer within {timeout_s:.0f} s{where}")
 
 
 @contextlib.contextmanager

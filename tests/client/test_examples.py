@@ -303,3 +303,16 @@ def test_a_server_dies_with_its_killed_parent(tmp_path, launcher):
             parent.kill()
         if pid is not None and not _gone(pid):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_a_server_that_exits_before_answering_is_one_error_line(tmp_path):
+    from _common import ExampleError, wait_healthy
+
+    log = tmp_path / "server.log"
+    log.write_text("starting\nerror: invalid setting ACESLAM_PORT\n")
+    proc = subprocess.Popen([sys.executable, "-c", "raise SystemExit(2)"])
+    proc.wait()
+    with pytest.raises(ExampleError, match=r"exited \(2\): error: invalid setting ACESLAM_PORT \(log: .*server.log\)"):
+        wait_healthy(free_port_url(), proc, timeout_s=60, log_path=log)
+    with pytest.raises(ExampleError, match="did not answer within 0 s"):  # nothing listens there
+        wait_healthy(free_port_url(), None, timeout_s=0.3)
