@@ -37,6 +37,7 @@ from aceslam.artifact import (
     public_key_pem,
     serialize,
 )
+from aceslam.config import SlamConfig
 from aceslam.errors import AceSlamError
 from aceslam.features.extractors import sha256_file, xfeat_weights_path
 from aceslam.presets import preset_config
@@ -65,6 +66,17 @@ log = logging.getLogger(__name__)
 
 CLOSE_BASE = 4000  # close code = 4000 + the HTTP-like status of the error
 MAX_CONTROL_BYTES = 64 * 1024
+
+
+def session_config(settings: Settings, start: StartMessage, device_type: str) -> SlamConfig:
+    """The SLAM config of a session: the client's preset (else the server's, else the hardware
+    default) with the client's seed and feature scale, and the server's final refit cap."""
+    config = preset_config(start.preset or settings.session_preset or None, device_type).with_overrides(
+        device=device_type, seed=start.seed, features={"scale": start.feature_scale}
+    )
+    if settings.session_final_steps is not None:
+        config = config.with_overrides(finalize={"steps": settings.session_final_steps})
+    return config
 
 
 class SessionFailure(AceSlamServerError):
@@ -209,11 +221,8 @@ class _Session:
         if not isinstance(start, StartMessage):
             raise SessionFailure(400, "protocol_error", "the first message must be 'start'")
         weights_sha = _check_extractor(start)
-        preset = start.preset or self.settings.session_preset or None
         try:
-            config = preset_config(preset, self.device.type).with_overrides(
-                device=self.device.type, seed=start.seed, features={"scale": start.feature_scale}
-            )
+            config = session_config(self.settings, start, self.device.type)
         except AceSlamError as e:
             raise SessionFailure(422, "bad_preset", str(e)) from None
         await anyio.to_thread.run_sync(self.manager.warm_up, config, start.descriptor_dim)

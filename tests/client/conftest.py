@@ -59,7 +59,8 @@ def live(tmp_path_factory) -> Live:
     priv, pub = generate_keypair(root / "signer")
     data_dir = root / "data"
     data_dir.mkdir()
-    with local_server(data_dir) as server:
+    # sessions finish with a 500-step refit, not the preset's 4000 (their maps are 20-60 frames)
+    with local_server(data_dir, extra_env={"ACESLAM_SESSION_FINAL_STEPS": "500"}) as server:
         trust(data_dir, pub)
         keys = {
             "all": server.api_key,

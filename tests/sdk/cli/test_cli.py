@@ -42,7 +42,12 @@ def _run_cli(args, capsys):
 
 
 @pytest.mark.slow
-def test_run_writes_every_output(small_tum, tmp_path, capsys):
+def test_run_writes_every_output(small_tum, tmp_path, capsys, monkeypatch):
+    from aceslam.cli import app
+
+    # a shorter final refit: the outputs are the same files; the default 4000 steps cost ~35 s here
+    configure = app._config_from_args
+    monkeypatch.setattr(app, "_config_from_args", lambda args: configure(args).with_overrides(finalize={"steps": 500}))
     out = tmp_path / "out"
     code, stdout, _ = _run_cli(
         ["run", "--tum", str(small_tum), "--out", str(out), "--mode", "offline", "--feature-scale", "1.0", "--no-progress"],

@@ -19,24 +19,29 @@ def _offline(seed=0, **over):
     return SlamConfig(mode="offline", seed=seed).with_overrides(features={"scale": 1.0}, **over)
 
 
+# A quarter of the default final refit (4000 steps take ~40 s of a test here; 64 cycles of 16):
+# 60 frames, seed 0, keyframe ATE 0.63 cm at 1024 steps, 0.39 at 4000; moving scene seed 1 0.83 /
+# 0.46 cm (measured 2026-12-18).
+FINAL_STEPS = 1024
+
+
 def test_offline_slam_tracks_a_synthetic_sequence():
     seq = _short_scene()
-    run = run_slam(seq, _offline())
+    run = run_slam(seq, _offline(finalize={"steps": FINAL_STEPS}))
     assert run.frames_processed == len(seq)
     ate = ate_rmse(seq.ground_truth, run.keyframe_trajectory)
     assert ate.num_pairs == len(run.system.keyframes) >= 5
-    # 60 frames: 5.5 / 2.3 / 4.5 cm for seeds 0 / 1 / 2 (measured with the defaults)
+    # 60 frames, seed 0: 0.63 cm (1.01 before finalizing; measured 2026-12-18)
     assert ate.rmse_m < 0.07, ate.rmse_m
     online = ate_rmse(seq.ground_truth, run.online_trajectory)
     assert online.num_pairs == len(seq)
-    # poses as emitted, in the map frame of their time: 7.0–10.2 cm over 4 seeds × scenes (measured)
+    # poses as emitted, in the map frame of their time: 1.4 cm (seed 0, 2026-12-18)
     assert online.rmse_m < 0.12, online.rmse_m
     # a map that does nothing would leave every point at the centre: check it explains the frames
     assert np.mean([r.inlier_ratio for _, r in run.final]) > 0.3
     # finalizing refits the map to every keyframe: it explains them better than right after the
-    # last frame, and the evaluated trajectory is no worse than the paper's (measured 60 frames:
-    # seed 0 λ 0.49 → 0.80)
-    assert run.extra["final_steps"] == SlamConfig().finalize.steps > 0
+    # last frame, and the evaluated trajectory is no worse (measured 60 frames, seed 0: λ 0.83 → 0.99)
+    assert run.extra["final_steps"] == FINAL_STEPS
     lam_before = np.mean([r.inlier_ratio for _, r in run.final_before_finalize])
     assert np.mean([r.inlier_ratio for _, r in run.final]) > lam_before + 0.05
     assert ate.rmse_m < ate_rmse(seq.ground_truth, run.keyframe_trajectory_before_finalize).rmse_m + 0.005
@@ -55,7 +60,7 @@ def test_moving_content_is_masked_out_of_the_map():
     frames, scene seeds 0 / 1 / 2: precision 69 / 61 / 60%, recall 94 / 96 / 56%), twice the
     share of the person in those frames (22%), and the trajectory stays accurate."""
     seq = SyntheticSequence(preset("dynamic", num_frames=60, width=320, height=240, fx=262.5, fy=262.5, seed=1))
-    run = run_slam(seq, _offline())
+    run = run_slam(seq, _offline(finalize={"steps": FINAL_STEPS}))
     gt = seq.ground_truth
     on_person, flagged = [], []
     for kf in run.system.keyframes:
