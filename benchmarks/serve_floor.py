@@ -10,8 +10,6 @@ Rounds alternate local / Ray so that a busy moment hits both. 127.0.0.1 only; bo
     python benchmarks/serve_floor.py [--requests 200] [--rounds 2]
 """
 
-from __future__ import annotations
-
 import argparse
 import asyncio
 import os
@@ -20,14 +18,13 @@ import sys
 import time
 
 import numpy as np
+from fastapi import FastAPI, Request
 
 BODY_BYTES = 290_000  # a 2048-feature localize query (docs/protocol.md)
 
 
 def make_app():
     """The local app: every route answers in the process that took the request."""
-    from fastapi import FastAPI, Request
-
     app = FastAPI()
 
     @app.get("/ping")
@@ -88,7 +85,6 @@ def measure(url: str, n: int) -> dict[str, float]:
 def start_ray(port: int) -> None:
     """The same routes as a Serve application: proxy → ingress replica (→ worker for /relay)."""
     import ray
-    from fastapi import FastAPI, Request
     from ray import serve
 
     from aceslam_server.ray_engine import RAY_SYSTEM_CONFIG
@@ -127,6 +123,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--requests", type=int, default=200, help="requests of each kind per round")
     ap.add_argument("--rounds", type=int, default=2, help="alternating local / Ray rounds")
+    ap.add_argument(
+        "--fast-path",
+        action="store_true",
+        help="Ray Serve's experimental direct ingress + throughput-optimized mode (docs/deploy.md#measured)",
+    )
     ap.add_argument("--serve-local", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.serve_local:
@@ -134,10 +135,22 @@ def main() -> None:
         return
 
     local_port, ray_port = 18731, 18732
+    if args.fast_path:
+        # the ingress replica takes HTTP itself, on a port outside Ray's worker range (10002-19999)
+        direct_port = 20731
+        os.environ.update(
+            RAY_SERVE_ENABLE_DIRECT_INGRESS="1",
+            RAY_SERVE_THROUGHPUT_OPTIMIZED="1",
+            RAY_SERVE_DIRECT_INGRESS_MIN_HTTP_PORT=str(direct_port),
+            RAY_SERVE_DIRECT_INGRESS_MAX_HTTP_PORT=str(direct_port + 1),
+        )
     local = subprocess.Popen([sys.executable, __file__, "--serve-local", str(local_port)])
     try:
         start_ray(ray_port)
-        urls = {"local": f"http://127.0.0.1:{local_port}", "ray": f"http://127.0.0.1:{ray_port}"}
+        urls = {
+            "local": f"http://127.0.0.1:{local_port}",
+            "ray": f"http://127.0.0.1:{direct_port if args.fast_path else ray_port}",
+        }
         for url in urls.values():
             wait_up(url)
         rows: dict[str, list[dict[str, float]]] = {"local": [], "ray": []}
@@ -146,7 +159,7 @@ def main() -> None:
                 rows[name].append(measure(urls[name], args.requests))
         print(
             f"p50 ms over {args.requests} requests of each kind, {args.rounds} alternating rounds "
-            f"(body {BODY_BYTES // 1000} KB; {os.cpu_count()} CPUs)"
+            f"(body {BODY_BYTES // 1000} KB; {os.cpu_count()} CPUs{'; Ray fast path' if args.fast_path else ''})"
         )
         print("| request | local (uvicorn) | Ray Serve | Ray − local |")
         print("|---|---|---|---|")
