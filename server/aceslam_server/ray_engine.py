@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import signal
 import threading
 import time
@@ -276,11 +277,42 @@ def deploy(settings: Settings, host: str, port: int) -> str:
     return f"http://{host}:{port}"
 
 
+# Ray's default worker port range: a direct ingress port inside it fails to bind at random
+RAY_WORKER_PORTS = range(10002, 20000)
+
+
+def direct_ingress_env(settings: Settings, proxy_port: int) -> dict[str, str]:
+    """The ``RAY_SERVE_*`` flags of the direct-ingress fast path (``ray_direct_ingress_port``); {}
+    when off. Every Ray process must see them at start, hence the in-process cluster only."""
+    first = settings.ray_direct_ingress_port
+    if first is None:
+        return {}
+    last = first + settings.ray_ingress_replicas - 1  # one port per ingress replica on this node
+    if settings.ray_address:
+        raise SettingsError(
+            "ACESLAM_RAY_DIRECT_INGRESS_PORT applies to the in-process cluster only; on a cluster start every node "
+            "with the RAY_SERVE_* flags of docs/deploy.md instead"
+        )
+    if any(p in RAY_WORKER_PORTS or p == proxy_port for p in (first, last)):
+        raise SettingsError(
+            f"ACESLAM_RAY_DIRECT_INGRESS_PORT: {first}-{last} must lie outside Ray's worker ports "
+            f"{RAY_WORKER_PORTS.start}-{RAY_WORKER_PORTS.stop - 1} and differ from --port {proxy_port}"
+        )
+    return {
+        "RAY_SERVE_ENABLE_DIRECT_INGRESS": "1",
+        "RAY_SERVE_THROUGHPUT_OPTIMIZED": "1",
+        "RAY_SERVE_DIRECT_INGRESS_MIN_HTTP_PORT": str(first),
+        "RAY_SERVE_DIRECT_INGRESS_MAX_HTTP_PORT": str(last + 1),
+    }
+
+
 def serve_forever(settings: Settings, host: str, port: int) -> None:
     """``aceslam-server serve --engine ray``: join (or start) the cluster, deploy, wait for SIGINT/SIGTERM."""
     import ray
 
     initial_replicas(settings)  # bad bounds: one line before any Ray process starts
+    fast = direct_ingress_env(settings, port)
+    os.environ.update(fast)  # before ray.init: the cluster's processes inherit them
     if settings.ray_address:
         ray.init(address=settings.ray_address)
     else:  # a one-machine cluster of this process (Ray's own ports: every interface, docs/deploy.md)
@@ -290,6 +322,8 @@ def serve_forever(settings: Settings, host: str, port: int) -> None:
         signal.signal(sig, lambda *_: stop.set())
     try:
         url = deploy(settings, host, port)
+        if fast:
+            url = f"http://{host}:{settings.ray_direct_ingress_port} (direct ingress; the proxy stays on {url})"
         log.info("serving on %s (Ray Serve, %s)", url, ray.get_runtime_context().gcs_address)
         stop.wait()
     finally:

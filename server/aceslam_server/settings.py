@@ -88,6 +88,9 @@ class Settings(BaseSettings):
     ray_localize_retries: int = Field(default=1, ge=0, le=5)
     # a query not answered by the Localizer deployment in this many seconds is a 503
     ray_localize_timeout_s: float = Field(default=30.0, gt=0.0, le=600.0)
+    # Ray Serve's experimental direct ingress (the ingress replica takes HTTP on this port, no proxy
+    # hop) + throughput-optimized mode, for the in-process cluster; None = off (docs/deploy.md)
+    ray_direct_ingress_port: int | None = Field(default=None, ge=1024, le=65535)
 
     @field_validator("database_url")
     @classmethod

@@ -206,3 +206,32 @@ def test_serve_engine_ray_refuses_bad_replica_bounds_in_one_line(tmp_path):
     assert p.returncode == 2 and p.stderr.strip().splitlines() == [
         "error: need ACESLAM_RAY_MIN_REPLICAS <= ACESLAM_RAY_INITIAL_REPLICAS <= ACESLAM_RAY_MAX_REPLICAS"
     ], p.stderr
+
+
+def test_direct_ingress_flags_only_for_the_in_process_cluster_and_outside_rays_ports(tmp_path):
+    from aceslam_server.ray_engine import direct_ingress_env
+    from aceslam_server.settings import Settings, SettingsError
+
+    assert direct_ingress_env(Settings(data_dir=tmp_path), 8000) == {}
+    flags = direct_ingress_env(Settings(data_dir=tmp_path, ray_direct_ingress_port=20741, ray_ingress_replicas=2), 8000)
+    assert flags == {
+        "RAY_SERVE_ENABLE_DIRECT_INGRESS": "1",
+        "RAY_SERVE_THROUGHPUT_OPTIMIZED": "1",
+        "RAY_SERVE_DIRECT_INGRESS_MIN_HTTP_PORT": "20741",
+        "RAY_SERVE_DIRECT_INGRESS_MAX_HTTP_PORT": "20743",  # one port per ingress replica, end exclusive
+    }
+    for bad in (
+        {"ray_direct_ingress_port": 18123},  # inside Ray's worker ports: binds fail at random
+        {"ray_direct_ingress_port": 8000},  # the proxy's own port
+        {"ray_direct_ingress_port": 20741, "ray_address": "auto"},  # other nodes would not see the flags
+    ):
+        with pytest.raises(SettingsError):
+            direct_ingress_env(Settings(data_dir=tmp_path, **bad), 8000)
+
+
+def test_serve_engine_ray_refuses_a_direct_ingress_port_in_rays_range_in_one_line(tmp_path):
+    env = {**os.environ, "ACESLAM_RAY_DIRECT_INGRESS_PORT": "15000"}
+    cmd = [sys.executable, "-m", "aceslam_server.cli", "serve", "--engine", "ray", "--data-dir", str(tmp_path / "d")]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert p.stderr.startswith("error: ACESLAM_RAY_DIRECT_INGRESS_PORT: 15000-15000 must lie outside"), p.stderr
