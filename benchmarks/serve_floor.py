@@ -2,12 +2,13 @@
 
 The same trivial FastAPI app twice: in one uvicorn process (what the local engine is) and as a Ray
 Serve application (the proxy, an ingress replica, and a second deployment behind a handle, the
-shape of ``serve --engine ray``). Three requests each: ``GET /ping``; ``POST /echo`` with a body the
-size of a 2048-feature query (~290 KB) answered by whoever takes HTTP (one hop in Ray); ``POST
-/relay`` with the same body, passed on to the worker deployment (two hops, as a localize query is).
+shape of ``serve --engine ray``). Three requests each: ``GET /v1/health`` ("ping"); ``POST /echo``
+with a body the size of a 2048-feature query (~290 KB) answered by whoever takes HTTP (one hop in
+Ray); ``POST /relay`` with the same body, passed on to the worker deployment (two hops, as a
+localize query is).
 Rounds alternate local / Ray so that a busy moment hits both. 127.0.0.1 only; bounded by counts.
 
-    python benchmarks/serve_floor.py [--requests 200] [--rounds 2]
+    python benchmarks/serve_floor.py [--requests 200] [--rounds 2] [--fast-path]
 """
 
 import argparse
@@ -16,9 +17,13 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from fastapi import FastAPI, Request
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+from _common import wait_healthy  # noqa: E402
 
 BODY_BYTES = 290_000  # a 2048-feature localize query (docs/protocol.md)
 
@@ -27,7 +32,7 @@ def make_app():
     """The local app: every route answers in the process that took the request."""
     app = FastAPI()
 
-    @app.get("/ping")
+    @app.get("/v1/health")
     async def ping() -> dict:
         return {"ok": True}
 
@@ -50,20 +55,6 @@ def serve_local(port: int) -> None:
     uvicorn.run(make_app(), host="127.0.0.1", port=port, log_level="warning")
 
 
-def wait_up(url: str, timeout_s: float = 120.0) -> None:
-    import httpx
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(url + "/ping", timeout=2).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise SystemExit(f"error: {url} did not answer in {timeout_s:.0f} s")
-
-
 def measure(url: str, n: int) -> dict[str, float]:
     """p50 ms of each request kind, ``n`` of each, interleaved."""
     import httpx
@@ -76,7 +67,7 @@ def measure(url: str, n: int) -> dict[str, float]:
         for _ in range(n):
             for kind in ms:
                 t0 = time.perf_counter()
-                r = client.get("/ping") if kind == "ping" else client.post("/" + kind, content=body)
+                r = client.get("/v1/health") if kind == "ping" else client.post("/" + kind, content=body)
                 ms[kind].append((time.perf_counter() - t0) * 1e3)
                 r.raise_for_status()
     return {k: float(np.median(v)) for k, v in ms.items()}
@@ -103,7 +94,7 @@ def start_ray(port: int) -> None:
         def __init__(self, worker) -> None:
             self.worker = worker
 
-        @app.get("/ping")
+        @app.get("/v1/health")
         async def ping(self) -> dict:
             return {"ok": True}
 
@@ -152,7 +143,7 @@ def main() -> None:
             "ray": f"http://127.0.0.1:{direct_port if args.fast_path else ray_port}",
         }
         for url in urls.values():
-            wait_up(url)
+            wait_healthy(url, None, 300)
         rows: dict[str, list[dict[str, float]]] = {"local": [], "ray": []}
         for r in range(args.rounds):
             for name in ("local", "ray") if r % 2 == 0 else ("ray", "local"):
