@@ -293,7 +293,8 @@ def direct_ingress_env(settings: Settings, proxy_port: int) -> dict[str, str]:
             "ACESLAM_RAY_DIRECT_INGRESS_PORT applies to the in-process cluster only; on a cluster start every node "
             "with the RAY_SERVE_* flags of docs/deploy.md instead"
         )
-    if any(p in RAY_WORKER_PORTS or p == proxy_port for p in (first, last)):
+    ports = range(first, last + 1)
+    if proxy_port in ports or any(p in RAY_WORKER_PORTS for p in ports):
         raise SettingsError(
             f"ACESLAM_RAY_DIRECT_INGRESS_PORT: {first}-{last} must lie outside Ray's worker ports "
             f"{RAY_WORKER_PORTS.start}-{RAY_WORKER_PORTS.stop - 1} and differ from --port {proxy_port}"

@@ -223,6 +223,7 @@ def test_direct_ingress_flags_only_for_the_in_process_cluster_and_outside_rays_p
     for bad in (
         {"ray_direct_ingress_port": 18123},  # inside Ray's worker ports: binds fail at random
         {"ray_direct_ingress_port": 8000},  # the proxy's own port
+        {"ray_direct_ingress_port": 7999, "ray_ingress_replicas": 2},  # a range that takes the proxy's port
         {"ray_direct_ingress_port": 20741, "ray_address": "auto"},  # other nodes would not see the flags
     ):
         with pytest.raises(SettingsError):
