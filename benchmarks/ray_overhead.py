@@ -26,61 +26,41 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "benchmarks"), str(ROOT / "examples"), str(ROOT / "tests" / "server")]
-from _common import die_with_parent, stop_process_group, wait_healthy  # noqa: E402
+from _common import stop_process_group  # noqa: E402
 from aceslam.artifact import generate_keypair, load_private_key  # noqa: E402
-from aceslam_server.settings import Settings  # noqa: E402
-from scale import OCTET, Engine, make_maps, prepare, ray_settings  # noqa: E402
-from server_helpers import free_port  # noqa: E402
+from scale import Engine, load, make_maps, start_server  # noqa: E402
 
 DIRECT_PORT = 20741  # outside Ray's worker port range (10002-19999)
 
 
 def start(kind: str, data_dir: Path, pub: Path, threads: int, direct_port: int) -> tuple[Engine, subprocess.Popen]:
-    """``kind``: local | ray | ray-fast. The server subprocess and its engine, healthy."""
-    settings = ray_settings(data_dir, 1) if kind != "local" else Settings(data_dir=data_dir, device="cpu")
-    key = prepare(settings, pub)
-    port = free_port()
+    """``kind``: local | ray | ray-fast; both engines compute with ``threads`` torch threads."""
     env = {
-        **os.environ,
-        "ACESLAM_DEVICE": "cpu",
-        "ACESLAM_LOG_LEVEL": "WARNING",
         "ACESLAM_TORCH_THREADS": str(threads),
         "ACESLAM_RAY_REPLICA_CPUS": str(threads),
         "ACESLAM_RAY_MIN_REPLICAS": "1",
         "ACESLAM_RAY_MAX_REPLICAS": "1",
     }
-    url = f"http://127.0.0.1:{port}"
+    answer_port = None
     if kind == "ray-fast":  # the product's own switch (ray_engine.direct_ingress_env)
         env["ACESLAM_RAY_DIRECT_INGRESS_PORT"] = str(direct_port)
-        url = f"http://127.0.0.1:{direct_port}"
-    engine = "local" if kind == "local" else "ray"
-    cmd = [sys.executable, "-m", "aceslam_server.cli", "serve", "--engine", engine, "--data-dir", str(data_dir)]
-    cmd += ["--host", "127.0.0.1", "--port", str(port)]
-    log = open(data_dir / "server.log", "ab")  # noqa: SIM115 (the child keeps it open)
-    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=log, start_new_session=True, preexec_fn=die_with_parent())
-    wait_healthy(url, proc, 600, log_path=data_dir / "server.log")
-    return Engine(kind, url, key), proc
+        answer_port = direct_port
+    return start_server(data_dir, pub, "local" if kind == "local" else "ray", env, answer_port)
 
 
 def measure(engine: Engine, bodies: list[bytes], queries: int) -> dict[str, float]:
-    """p50 ms, one client: the whole request as the client sees it, the server's ``total`` (from
-    the ingress's receipt of the body to the answer) and its compute (head + RANSAC)."""
-    import httpx
-
-    ms: dict[str, list[float]] = {"client": [], "server": [], "compute": []}
-    with httpx.Client(base_url=engine.url, timeout=120, headers=engine.headers) as c:
-        for i in range(queries + 5):
-            t0 = time.perf_counter()
-            r = c.post(f"/v1/maps/{engine.map_ids[0]}/localize", content=bodies[i % len(bodies)], headers=OCTET)
-            client_ms = (time.perf_counter() - t0) * 1e3
-            r.raise_for_status()
-            if i < 5:
-                continue  # warm-up
-            t = r.json()["timings_ms"]
-            ms["client"].append(client_ms)
-            ms["server"].append(t["total"])
-            ms["compute"].append(t["predict"] + t["ransac"])
-    return {k: float(np.median(v)) for k, v in ms.items()}
+    """p50 ms, one client (after 5 warm-up queries): the whole request as the client sees it, the
+    server's ``total`` (from the ingress's receipt of the body to the answer) and its compute."""
+    load(engine, bodies, 1, 1, queries=5)
+    run = load(engine, bodies, 1, 1, queries=queries)
+    if run.row()["errors"]:
+        raise SystemExit(f"error: {engine.name}: {run.row()['errors']} of {queries} queries failed")
+    timings = [answer["timings_ms"] for *_, answer in run.answers if answer is not None]
+    return {
+        "client": run.row()["p50_ms"],
+        "server": float(np.median([t["total"] for t in timings])),
+        "compute": float(np.median([t["predict"] + t["ransac"] for t in timings])),
+    }
 
 
 def main() -> None:

@@ -135,20 +135,31 @@ def prepare(settings: Settings, signer_pub: Path) -> str:
         storage.close()
 
 
-def start_local(data_dir: Path, key_pub: Path) -> tuple[Engine, subprocess.Popen]:
+def start_server(
+    data_dir: Path, key_pub: Path, engine: str = "local", extra_env: dict | None = None, answer_port: int | None = None
+) -> tuple[Engine, subprocess.Popen]:
+    """``aceslam-server serve --engine ENGINE`` as a subprocess on 127.0.0.1 (its log in
+    ``data_dir/server.log``), healthy; ``answer_port``: where it answers when not ``--port``."""
     from server_helpers import free_port
 
-    settings = Settings(data_dir=data_dir, device="cpu")
-    key = prepare(settings, key_pub)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    key = prepare(Settings(data_dir=data_dir, device="cpu"), key_pub)
     port = free_port()
-    env = {**os.environ, "ACESLAM_DEVICE": "cpu", "ACESLAM_LOG_LEVEL": "WARNING"}
-    cmd = [sys.executable, "-m", "aceslam_server.cli", "serve", "--data-dir", str(data_dir), "--port", str(port)]
-    proc = subprocess.Popen(
-        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=die_with_parent()
-    )
-    url = f"http://127.0.0.1:{port}"
-    wait_healthy(url, proc, 300)
-    return Engine("local", url, key), proc
+    env = {**os.environ, "ACESLAM_DEVICE": "cpu", "ACESLAM_LOG_LEVEL": "WARNING", **(extra_env or {})}
+    cmd = [sys.executable, "-m", "aceslam_server.cli", "serve", "--engine", engine, "--data-dir", str(data_dir)]
+    log_path = data_dir / "server.log"
+    with open(log_path, "ab") as log:  # the child keeps its own copy of the descriptor
+        proc = subprocess.Popen(
+            cmd + ["--host", "127.0.0.1", "--port", str(port)],
+            env=env,
+            stdout=log,
+            stderr=log,
+            start_new_session=True,
+            preexec_fn=die_with_parent(),
+        )
+    url = f"http://127.0.0.1:{answer_port or port}"
+    wait_healthy(url, proc, 600, log_path)
+    return Engine(engine, url, key), proc
 
 
 def ray_settings(data_dir: Path, replicas: int) -> Settings:
@@ -377,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     rows: list[dict] = []
 
-    local, proc = start_local(tmp / "local", pub)
+    local, proc = start_server(tmp / "local", pub)
     try:
         local.upload_all(maps)
         local_p50 = single_client_p50(local, bodies, queries)

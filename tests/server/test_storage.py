@@ -90,7 +90,15 @@ def test_cli_keys_and_trust(tmp_path, signer):
     assert bad.returncode == 2 and bad.stderr.startswith("error:")
 
 
-@pytest.mark.parametrize("name, value", [("ACESLAM_RANSAC_REFINE_ITERATIONS", "0"), ("ACESLAM_RANSAC_THRESHOLD_M", "abc")])
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("ACESLAM_RANSAC_REFINE_ITERATIONS", "0"),
+        ("ACESLAM_RANSAC_THRESHOLD_M", "abc"),
+        ("ACESLAM_SESSION_FINAL_STEPS", "-1"),
+        ("ACESLAM_RAY_DIRECT_INGRESS_PORT", "80"),
+    ],
+)
 def test_cli_bad_setting_is_a_one_line_error(tmp_path, name, value):
     env = {**os.environ, name: value}
     out = subprocess.run(
