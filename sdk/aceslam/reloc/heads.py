@@ -18,6 +18,9 @@ import torch.nn.functional as F
 
 from aceslam.config import HeadConfig
 
+#: logits more than this below a plane's largest are clamped before exp (see TriMLP.plane_votes)
+LOGIT_FLOOR = -80.0
+
 
 class SceneHead(nn.Module):
     """Common base: holds the scene centre and extent (world frame, metres)."""
@@ -66,7 +69,11 @@ class TriMLP(SceneHead):
         logits = logits_N3rr.reshape(n, 3, r * r)
         # softmax-weighted mean written as exp-weights @ basis / Σ exp: 2.3x faster forward +
         # backward on CPU than F.softmax and marginal sums (measured: 7.3 → 3.2 ms at N=256, r=16)
-        w = (logits - logits.amax(dim=-1, keepdim=True).detach()).exp()
+        # The clamp keeps exp off its slow path: torch's CPU exp of inputs below about -87 (results
+        # under fp32's normal range) runs ~200x slower (measured 16 ms vs 0.08 ms for 256x768),
+        # and a trained map's logits reach there: offline map steps slowed 10 → 29 ms over whole
+        # fr1/rpy. e^-80 beside the max's e^0 = 1 is below fp32's resolution: the votes are unchanged.
+        w = (logits - logits.amax(dim=-1, keepdim=True).detach()).clamp(min=LOGIT_FLOOR).exp()
         return (w @ self.basis_pairs) / w.sum(dim=-1, keepdim=True)
 
     @staticmethod

@@ -38,6 +38,23 @@ def test_trimlp_one_hot_votes_land_on_a_basis_point_within_bounds():
     assert torch.allclose(xyz, torch.tensor([[1.0, -1.0, 1.0]]))
 
 
+def test_trimlp_votes_of_sharp_logits_equal_the_softmax_despite_the_clamp():
+    # a trained map's logits sit far below each plane's largest; the clamp that keeps exp fast
+    # must not move the votes (the softmax weight of anything below the floor is < 1e-34)
+    torch.manual_seed(1)
+    cfg = HeadConfig(kind="trimlp", hidden=16, layers=1, grid=8, basis_half_extent_m=2.0)
+    head = TriMLP(8, cfg)
+    logits = torch.randn(64, 3, 8, 8) * 60.0  # spreads of a few hundred: many entries below the floor
+    votes = head.plane_votes(logits)
+    basis = torch.linspace(-1, 1, 8)
+    C = torch.softmax(logits.reshape(64, 3, -1).double(), -1).reshape(64, 3, 8, 8)
+    want_i = (C * basis.double()[:, None]).sum((2, 3))
+    want_j = (C * basis.double()[None, :]).sum((2, 3))
+    assert (logits.reshape(64, 3, -1) - logits.reshape(64, 3, -1).amax(-1, keepdim=True) < -80).float().mean() > 0.3
+    assert torch.allclose(votes[..., 0].double(), want_i, atol=1e-6)
+    assert torch.allclose(votes[..., 1].double(), want_j, atol=1e-6)
+
+
 @pytest.mark.parametrize("kind", ["trimlp", "hommlp"])
 def test_heads_start_at_the_centre_and_learn(kind):
     torch.manual_seed(0)
