@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -29,7 +30,7 @@ from aceslam.io.holdout import HoldoutSplit  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
 from aceslam.slam.frames import keyframe_trajectory  # noqa: E402
 from aceslam.slam.runner import run_slam  # noqa: E402
-from reloc import SCENES, make_sequence  # noqa: E402
+from reloc import add_scene_args, make_sequence  # noqa: E402
 
 
 def copy_system(system):
@@ -45,31 +46,36 @@ def finish(system, config, split: HoldoutSplit, queries, with_backend: bool) -> 
     graph = system.backend.optimize(system.keyframes) if with_backend else None
     graph_s = time.perf_counter() - t0
     system.finalize()
-    traj = keyframe_trajectory(system.final_keyframe_results())
+    return {**judge(system, split, queries), "graph": graph, "graph_s": graph_s}
+
+
+def judge(system, split: HoldoutSplit, queries) -> dict:
+    """A finished system as a user meets it: keyframe ATE (keyframes relocalized against its map),
+    held-out recall from the saved fp16 artifact, map KB, mean RANSAC ms per query."""
     gt = split.ground_truth
-    blob = serialize(build_artifact(system.head, "xfeat-dense", "0" * 64, system.head_dim, {}), None)
+    traj = keyframe_trajectory(system.final_keyframe_results())
+    blob = serialize(build_artifact(system.head, "xfeat-dense", "0" * 64, system.head.descriptor_dim, {}), None)
     scene_map = SceneMap(parse(blob, None, allow_unsigned=True), torch.device("cpu"), seed=0)
     out = []
     for f in queries:
+        t0 = time.perf_counter()
         r = scene_map.relocalize_features(f)
-        out.append(QueryOutcome(f.timestamp, r.success, r.world_from_cam, r.inliers, r.inlier_ratio, 0.0))
+        out.append(QueryOutcome(f.timestamp, r.success, r.world_from_cam, r.inliers, r.inlier_ratio, time.perf_counter() - t0))
     ev = evaluate_queries(gt, map_to_reference(gt, traj), out).summary()
     return {
         "ate_cm": 100 * ate_rmse(gt, traj).rmse_m,
         "r5": 100 * ev["recall_5cm_5deg"],
         "r10": 100 * ev["recall_10cm_10deg"],
+        "med_cm": 100 * ev["median_trans_err_m"],
         "wrong": ev["wrong_returned"],
-        "graph": graph,
-        "graph_s": graph_s,
+        "kb": len(blob) / 1024,
+        "ms_ransac": 1000 * float(np.mean([q.seconds for q in out[1:] or out])),
     }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", nargs="+", default=["tum_fr1_rpy"], choices=SCENES)
-    ap.add_argument("--seeds", type=int, default=1)
-    ap.add_argument("--max-frames", type=int, default=None)
-    ap.add_argument("--holdout-every", type=int, default=10)
+    add_scene_args(ap)
     ap.add_argument("--mode", choices=("offline", "realtime"), default="offline")
     args = ap.parse_args()
     print(f"# {args.mode}, every {args.holdout_every}-th frame held out")

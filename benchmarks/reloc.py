@@ -42,13 +42,26 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SCENES = ("synthetic-static", "synthetic-dynamic", "tum_fr1_rpy", "bonn_crowd_head")
 
 
-def make_sequence(name: str, max_frames: int | None, seed: int):
+def make_sequence(name: str, max_frames: int | None, seed: int, gt_depth_sync: bool = False):
+    """The scene's sequence; ``gt_depth_sync``: real depth re-rendered at the colour time (gt_depth_sync.py)."""
     n = max_frames or 300
     if name == "synthetic-static":
         return SyntheticSequence(preset("demo", num_frames=n, seed=7 + seed))
     if name == "synthetic-dynamic":
         return SyntheticSequence(preset("dynamic", num_frames=n, seed=8 + seed))
+    if gt_depth_sync:
+        from gt_depth_sync import GroundTruthSyncedDepth
+
+        return GroundTruthSyncedDepth(SHARED / name, max_frames=max_frames)
     return TumSequence(SHARED / name, max_frames=max_frames)
+
+
+def add_scene_args(ap: argparse.ArgumentParser) -> None:
+    """--scenes / --seeds / --max-frames / --holdout-every, as the held-out benchmarks take them."""
+    ap.add_argument("--scenes", nargs="+", default=["tum_fr1_rpy"], choices=SCENES)
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument("--holdout-every", type=int, default=10)
 
 
 class FrameClock:
@@ -92,6 +105,7 @@ def ours(
         outcomes.append(
             QueryOutcome(frame.timestamp, r.success, r.world_from_cam, r.inliers, r.inlier_ratio, time.perf_counter() - t0)
         )
+    onnx_ms = _onnx_query_ms(scene_map, split, cfg)
     per_frame = clock.per_frame_s()
     gt = split.ground_truth
     row = {
@@ -104,8 +118,33 @@ def ours(
     ev = evaluate_queries(gt, map_to_reference(gt, run.keyframe_trajectory), outcomes)
     row.update(ev.summary())
     row["ms_per_query"] = 1000 * float(np.mean([q.seconds for q in outcomes[1:] or outcomes]))  # first one warms up
+    row["ms_per_query_onnx"] = onnx_ms
     row["confidence"] = _confidence_table(ev, outcomes)
     return row, outcomes
+
+
+def _onnx_query_ms(scene_map: SceneMap, split: HoldoutSplit, cfg) -> float:
+    """Mean ms per held-out query as an app makes it: the client's ONNX extractor (onnxruntime,
+    all cores) on the RGB-D frame, then the map's RANSAC; the first query warms up."""
+    import tempfile
+
+    from aceslam.features.onnx_export import export_extractor
+    from aceslam_client.features import FeatureExtractor
+    from aceslam_client.protocol.wire import CameraModel
+
+    with tempfile.TemporaryDirectory() as tmp:
+        model_path, _ = export_extractor(tmp, cfg.features)
+        ex = FeatureExtractor(model_path, num_threads=0)
+    K = split.intrinsics
+    camera = CameraModel(K.fx, K.fy, K.cx, K.cy, tuple(K.dist))
+    seconds = []
+    for i in split.held_out_indices:
+        frame = split.base.frame(int(i))
+        t0 = time.perf_counter()
+        f = ex.extract(frame.rgb_HW3, frame.depth_HW, camera)
+        scene_map.relocalize_points(torch.from_numpy(f.descriptors_ND), torch.from_numpy(f.points_cam_N3))
+        seconds.append(time.perf_counter() - t0)
+    return 1000 * float(np.mean(seconds[1:] or seconds))
 
 
 def _confidence_table(ev, outcomes: list[QueryOutcome]) -> list[dict]:
@@ -145,7 +184,7 @@ def print_row(scene: str, who: str, r: dict) -> None:
         fmt(100 * r["median_trans_err_m"] if np.isfinite(r["median_trans_err_m"]) else None, 1),
         fmt(r["median_rot_err_deg"] if np.isfinite(r["median_rot_err_deg"]) else None, 2),
         str(r["wrong_returned"]),
-        f"{r['ms_per_query']:.0f}",
+        f"{r['ms_per_query']:.0f}" + (f" ({r['ms_per_query_onnx']:.0f})" if "ms_per_query_onnx" in r else ""),
         f"{r['map_bytes'] / 1024:.0f}",
         fmt(100 * r["ate_m"], 2) if "ate_m" in r else "",
         f"{r['s_per_frame_first50']:.2f}/{r['s_per_frame_last50']:.2f}" if "s_per_frame_first50" in r else "",
@@ -173,6 +212,7 @@ def main() -> None:
     ap.add_argument(
         "--set", nargs="*", default=[], metavar="SECTION.FIELD=VALUE", help="config overrides of ours, e.g. head.grid=24"
     )
+    ap.add_argument("--gt-depth-sync", action="store_true", help="what-if: real depth warped to the colour time by ground truth")
     ap.add_argument(
         "--save-maps", type=Path, default=None, metavar="DIR", help="write each map with its trajectory.txt and holdout.txt"
     )
@@ -180,10 +220,12 @@ def main() -> None:
 
     print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
     print(f"# held out: every {args.holdout_every}-th frame; {args.seeds} seed(s); recall after one keyframe-fitted alignment")
+    if args.gt_depth_sync:
+        print("# real depth warped to each colour image's time by ground truth (a what-if, not a real run)")
     if args.set:
         print(f"# ours with {' '.join(args.set)}")
     print(
-        "scene | method | R@5cm5° % | R@10cm10° % | med cm | med ° | wrong | ms/query | map KB | kf ATE cm | s/frame first/last 50"
+        "scene | method | R@5cm5° % | R@10cm10° % | med cm | med ° | wrong | ms/query (ONNX features) | map KB | kf ATE cm | s/frame first/last 50"
     )
     results: dict = {}
     for scene in args.scenes:
@@ -192,7 +234,7 @@ def main() -> None:
             continue
         ours_rows, base_rows, small_rows = [], [], []
         for seed in range(args.seeds):
-            split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
+            split = HoldoutSplit(make_sequence(scene, args.max_frames, seed, args.gt_depth_sync), args.holdout_every)
             row, _ = ours(split, seed, args.save_maps / f"{scene}-s{seed}" if args.save_maps else None, parse_overrides(args.set))
             ours_rows.append(row)
             print_row(scene, f"ours seed {seed}", row)

@@ -1,0 +1,91 @@
+"""Map capacity for saved maps: map size / training against keyframe ATE and held-out recall.
+
+SLAM runs once per scene and seed (offline, every ``--holdout-every``-th frame held out, finalize
+off); the pose graph corrects the keyframes once; then each variant refits a map on those same
+corrected poses and is judged as a user meets it: keyframe ATE (every keyframe relocalized against
+the refitted map), held-out recall at 5 cm / 5° and 10 cm / 10° from the saved fp16 artifact,
+map bytes and the refit's seconds. A variant names head fields (a new head, trained from scratch;
+none: the streamed head refitted, today's finalize) and finalize fields.
+
+    python benchmarks/map_capacity.py --scenes tum_fr1_rpy [--max-frames N] [--seeds N] [--variants ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from aceslam.io.holdout import HoldoutSplit  # noqa: E402
+from aceslam.presets import preset_config  # noqa: E402
+from aceslam.reloc.heads import build_head  # noqa: E402
+from aceslam.slam.mapper import _make_optimizer  # noqa: E402
+from aceslam.slam.runner import run_slam  # noqa: E402
+from backend_ab import copy_system, judge  # noqa: E402
+from reloc import add_scene_args, make_sequence  # noqa: E402
+
+# name -> (head overrides or None for the streamed head, finalize overrides)
+VARIANTS: dict[str, tuple[dict | None, dict]] = {
+    "streamed-4k": (None, {}),
+    "streamed-12k": (None, {"steps": 12000}),
+    "fresh-128x16-12k": ({}, {"steps": 12000}),
+    "fresh-256x16-12k": ({"hidden": 256}, {"steps": 12000}),
+    "fresh-128x24-12k": ({"grid": 24}, {"steps": 12000}),
+    "fresh-128x32-12k": ({"grid": 32}, {"steps": 12000}),
+}
+
+
+def with_head(system, config) -> None:
+    """Give ``system`` a new, untrained head of ``config.head`` centred where the old one was."""
+    old = system.head
+    head = build_head(old.descriptor_dim, config.head).to(system.device)
+    head.set_bounds(old.centre_3)
+    system.head = system.tracker.head = system.moving.head = system.mapper.head = head
+    system.mapper.optimizer = _make_optimizer(head, config.mapping.learning_rate)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_scene_args(ap)
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    args = ap.parse_args()
+    print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
+    print(f"# offline, every {args.holdout_every}-th frame held out; pose graph once, then each variant refits the map")
+    print("scene | seed | variant | kf ATE cm | R@5 % | R@10 % | median cm | wrong | map KB | refit s | ms RANSAC")
+    for scene in args.scenes:
+        for seed in range(args.seeds):
+            split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
+            full = preset_config(None, mode="offline").with_overrides(seed=seed)
+            torch.manual_seed(seed)
+            run = run_slam(split, full.with_overrides(finalize={"steps": 0}))
+            queries = [run.extractor.extract(split.base.frame(int(i)), split.intrinsics) for i in split.held_out_indices]
+            corrected = copy_system(run.system)
+            corrected.config = corrected.mapper.config = full
+            corrected.correct_poses()
+            for name in args.variants:
+                head_over, fin_over = VARIANTS[name]
+                cfg = full.with_overrides(finalize=fin_over, **({"head": head_over} if head_over is not None else {}))
+                system = copy_system(corrected)
+                system.config = system.mapper.config = system.tracker.config = cfg
+                if head_over is not None:
+                    with_head(system, cfg)
+                torch.manual_seed(seed)
+                t0 = time.perf_counter()
+                system.finalize()
+                refit_s = time.perf_counter() - t0
+                r = judge(system, split, queries)
+                print(
+                    f"{scene} | {seed} | {name} | {r['ate_cm']:.2f} | {r['r5']:.1f} | {r['r10']:.1f} | {r['med_cm']:.1f}"
+                    f" | {r['wrong']} | {r['kb']:.0f} | {refit_s:.1f} | {r['ms_ransac']:.0f}",
+                    flush=True,
+                )
+
+
+if __name__ == "__main__":
+    main()
