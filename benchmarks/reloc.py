@@ -95,7 +95,6 @@ def ours(
         write_tum_trajectory(save / "trajectory.txt", run.keyframe_trajectory)
         write_timestamps(save / "holdout.txt", split.held_out_timestamps)
     scene_map = SceneMap(parse(blob, None, allow_unsigned=True), torch.device("cpu"), feature_config=cfg.features, seed=seed)
-    scene_map._extractor = ex  # the run's extractor (same weights and scale), already checked
     outcomes = []
     base = split.base
     for i in split.held_out_indices:

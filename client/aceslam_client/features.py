@@ -80,6 +80,9 @@ def _session(model_path: Path, num_threads: int, providers: list[str] | None) ->
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = num_threads  # 0 = onnxruntime's choice (all cores)
     opts.inter_op_num_threads = 1
+    # idle pool threads sleep instead of spinning: spinning ones took the cores from the app's next
+    # step (measured: a torch RANSAC after extraction 12 → 21 ms on 2 cores), for no gain here
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     opts.log_severity_level = 3  # warnings about unused initialisers are noise here
     try:
         return ort.InferenceSession(str(model_path), sess_options=opts, providers=providers or ["CPUExecutionProvider"])

@@ -18,8 +18,10 @@ HeadKind = Literal["trimlp", "hommlp"]
 Mode = Literal["realtime", "offline"]
 Device = Literal["auto", "cpu", "cuda"]
 Loss = Literal["huber", "l2"]
+FeatureRuntime = Literal["onnx", "torch"]
 
 FEATURE_KINDS: tuple[str, ...] = get_args(FeatureKind)
+FEATURE_RUNTIMES: tuple[str, ...] = get_args(FeatureRuntime)
 HEAD_KINDS: tuple[str, ...] = get_args(HeadKind)
 MODES: tuple[str, ...] = get_args(Mode)
 DEVICES: tuple[str, ...] = get_args(Device)
@@ -44,9 +46,11 @@ class FeatureConfig:
     track_keypoints: int = 1024  # xfeat: sub-pixel keypoints per frame for tracking matches only (0 = none)
     ace_weights: str | None = None  # path to user-supplied ACE encoder weights (never bundled)
     num_threads: int = 1  # torch threads of the real-time extraction thread (the other core maps)
+    runtime: FeatureRuntime = "onnx"  # XFeat's network on the CPU: onnxruntime (faster) or torch; CUDA: torch
 
     def __post_init__(self) -> None:
         _choice(self.kind, FEATURE_KINDS, "feature extractor")
+        _choice(self.runtime, FEATURE_RUNTIMES, "feature runtime")
         if not 0.1 <= self.scale <= 1.0:
             raise ConfigError(f"feature scale must be in [0.1, 1], got {self.scale}")
         if self.num_threads < 1:

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 
 from aceslam.config import FeatureConfig
 from aceslam.errors import ExtractorError, InputError
+from aceslam.features.onnx_runtime import OnnxXFeat, XFeatOutputs
 from aceslam.geometry import cell_centres, unproject  # numpy, shared with the light client
 from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.timing import StageTimer
@@ -99,6 +100,13 @@ class Extractor(ABC):
         """Tracking keypoints of the image last described (descriptors, pixels), or None."""
         return None
 
+    def prepare(self, intr: Intrinsics) -> None:
+        """Run the network once at this camera's image size, so that its one-time set-up (the ONNX
+        export and session: ~1.7 s; torch's lazy kernels) is not paid on the first real frame."""
+        s = self.config.scale
+        with torch.inference_mode():
+            self._describe(torch.zeros(1, 1, int(round(intr.height * s)), int(round(intr.width * s)), device=self.device))
+
     def extract(self, frame: RGBDFrame, intr: Intrinsics) -> FrameFeatures:
         if frame.rgb_HW3.shape[:2] != (intr.height, intr.width):
             raise InputError(
@@ -164,20 +172,20 @@ class _XFeatBase(Extractor):
         self.weights_sha256 = sha256_file(path)
         self.net = XFeatModel().eval().to(device)
         self.net.load_state_dict(torch.load(path, map_location=device, weights_only=True))
+        self._torch = {heads: XFeatOutputs(self.net, heads) for heads in (False, True)}
+        self._onnx: dict[bool, OnnxXFeat] = {}
+        if config.runtime == "onnx" and device.type == "cpu":
+            self._onnx = {heads: OnnxXFeat(self.net, self.weights_sha256, heads) for heads in (False, True)}
+
+    def _outputs(self, x: torch.Tensor, heads: bool) -> tuple[torch.Tensor, ...]:
+        """XFeat's raw dense map, with ``heads`` also its keypoint logits and reliability
+        (:class:`~aceslam.features.onnx_runtime.XFeatOutputs`), on the configured runtime."""
+        net = self._onnx.get(heads) or self._torch[heads]
+        return net(x)
 
     def _backbone(self, x: torch.Tensor) -> torch.Tensor:
-        """XFeat's dense 64-d feature map at 1/8 (its forward() without the keypoint heads)."""
-        n = self.net
-        x = n.norm(x)
-        x1 = n.block1(x)
-        x2 = n.block2(x1 + n.skip1(x))
-        x3 = n.block3(x2)
-        x4 = n.block4(x3)
-        x5 = n.block5(x4)
-        size = x3.shape[-2:]
-        x4 = F.interpolate(x4, size, mode="bilinear")
-        x5 = F.interpolate(x5, size, mode="bilinear")
-        return n.block_fusion(x3 + x4 + x5)
+        """XFeat's dense 64-d feature map at 1/8 (its forward() without the keypoint heads), in torch."""
+        return self._torch[False](x)[0]
 
 
 def _cell_centres(gh: int, gw: int, device: torch.device) -> torch.Tensor:
@@ -198,13 +206,10 @@ class XFeatDense(_XFeatBase):
     def _describe(self, gray_11HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h, w = gray_11HW.shape[-2:]
         x = gray_11HW[..., : h - h % 8, : w - w % 8]
-        raw = self._backbone(x)
+        heads = self.config.track_keypoints > 0  # the keypoint heads on the same backbone pass
+        raw, *kpt = self._outputs(x, heads)
         feats = F.normalize(raw, dim=1)  # (1, 64, h/8, w/8), as descriptor_map
-        self._track = None
-        if self.config.track_keypoints > 0:  # the keypoint heads on the same backbone pass
-            n = self.net
-            kpt_logits = n.keypoint_head(n._unfold2d(n.norm(x), ws=8))
-            self._track = _top_keypoints(feats, kpt_logits, n.heatmap_head(raw), self.config.track_keypoints)
+        self._track = _top_keypoints(feats, kpt[0], kpt[1], self.config.track_keypoints) if heads else None
         _, d, gh, gw = feats.shape
         return feats[0].reshape(d, -1).T, _cell_centres(gh, gw, feats.device)
 
@@ -218,7 +223,7 @@ class XFeatSparse(_XFeatBase):
     def _describe(self, gray_11HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         h, w = gray_11HW.shape[-2:]
         x = gray_11HW[..., : h - h % 32, : w - w % 32]
-        feats, kpt_logits, heat = self.net(x)
+        feats, kpt_logits, heat = self._outputs(x, True)
         return _top_keypoints(F.normalize(feats, dim=1), kpt_logits, heat, self.config.max_keypoints)
 
 
@@ -231,7 +236,7 @@ def _top_keypoints(
     scores = F.softmax(kpt_logits, 1)[:, :64]
     _, _, gh, gw = scores.shape
     heatmap = scores.permute(0, 2, 3, 1).reshape(1, gh, gw, 8, 8).permute(0, 1, 3, 2, 4).reshape(1, 1, gh * 8, gw * 8)
-    local_max = F.max_pool2d(heatmap, 5, stride=1, padding=2)
+    local_max = _max_filter_5x5(heatmap)
     mask = (heatmap == local_max) & (heatmap > 0.05)
     yx = mask[0, 0].nonzero()
     dev = feats_1DHW.device
@@ -243,6 +248,15 @@ def _top_keypoints(
     pix = pix[torch.argsort(-score)[:k]]
     desc = F.grid_sample(feats_1DHW, _norm_grid(pix, gh * 8, gw * 8), mode="bicubic", align_corners=False)
     return F.normalize(desc[0, :, 0].T, dim=1), pix
+
+
+def _max_filter_5x5(heatmap_11HW: torch.Tensor) -> torch.Tensor:
+    """5×5 max filter, borders ignored (``max_pool2d(.., 5, stride=1, padding=2)``). On the CPU
+    through OpenCV: torch's max_pool2d took 6.5 ms at 320×240 on one core, cv2.dilate 0.05 ms."""
+    if heatmap_11HW.device.type != "cpu":
+        return F.max_pool2d(heatmap_11HW, 5, stride=1, padding=2)
+    out = cv2.dilate(heatmap_11HW[0, 0].contiguous().numpy(), np.ones((5, 5), np.uint8))  # border: -inf, as padding
+    return torch.from_numpy(out)[None, None]
 
 
 def _norm_grid(pix_N2: torch.Tensor, h: int, w: int) -> torch.Tensor:

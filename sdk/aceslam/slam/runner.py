@@ -146,6 +146,8 @@ def run_slam(
     # real time: one core for extraction, one for tracking/mapping; offline: the CPUs free now
     threads = 1 if config.mode == "realtime" else cpu_threads(config.cpu_threads)
     log.info("%s run on %s with %d torch thread(s)", config.mode, device, threads)
+    with _torch_threads(config.features.num_threads if realtime else threads):  # as extraction will run
+        extractor.prepare(sequence.intrinsics)
     with _torch_threads(threads):
         late = 0
         if realtime:
