@@ -27,7 +27,6 @@ def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
         ransac={"prior_accept_ratio": 0.3},
         tracking={"match_keyframes_back": 2},  # the coarser real-time map leans on matches, which need overlap
         mapping={"steps_per_cycle": 32},  # the window's relocalizations paid half as often
-        moving={"threshold_m": 0.0},  # at 10 frames/s static points under fast rotations look moved
     )
 
 
@@ -38,7 +37,6 @@ def gpu(mode: Mode = "realtime") -> SlamConfig:
         head={"hidden": 256},
         ransac={"hypotheses": 256, "max_points": 4096},
         mapping={"batch_size": 4096, "steps_per_cycle": 8, "window_local": 4, "window_global": 6},
-        moving={"threshold_m": 0.0} if mode == "realtime" else {},  # as cpu-fast
     )
 
 
@@ -51,10 +49,9 @@ def accurate(mode: Mode = "offline") -> SlamConfig:
 
 
 def crowd(mode: Mode = "offline") -> SlamConfig:
-    """``cpu-fast`` for people-filled sessions whatever the camera does (offline; real time keeps
-    the moving mask off): a frame mostly on moving content becomes a keyframe only after a 1 s wait,
-    even when the camera was moving fast as the view filled (the default waits only for a slow
-    camera: ``KeyframeConfig.wait_max_speed_mps``)."""
+    """``cpu-fast`` for people-filled sessions whatever the camera does: a frame mostly on moving
+    content becomes a keyframe only after a 1 s wait, even when the camera was moving fast as the
+    view filled (the default waits only for a slow camera: ``KeyframeConfig.wait_max_speed_mps``)."""
     return cpu_fast(mode).with_overrides(preset="crowd", keyframes={"wait_max_speed_mps": 0.0})
 
 

@@ -14,9 +14,9 @@ def test_crowd_is_cpu_fast_that_always_waits():
     assert base.keyframes.min_static_share == 0.7 and base.moving.map_check
     # otherwise the same configuration
     assert crowd.with_overrides(preset="cpu-fast", keyframes={"wait_max_speed_mps": 0.2}) == base
-    # real time keeps the moving mask off, so the rule has nothing to act on
-    assert preset_config("crowd", "cpu", "realtime").moving.threshold_m == 0.0
-    assert preset_config("cpu-fast", "cpu", "realtime").moving.threshold_m == 0.0
+    # real time masks moving content too (docs/design.md#moving.threshold_m), so the rule acts live
+    for name in ("crowd", "cpu-fast", "gpu"):
+        assert preset_config(name, "cpu", "realtime").moving == base.moving
 
 
 def test_every_preset_builds_and_an_unknown_name_is_a_config_error():
