@@ -16,24 +16,21 @@ The legacy TorchScript exporter is used on purpose: the torch.export-based one n
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import logging
-import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
 
 import torch
 
 from aceslam.config import FeatureConfig
 from aceslam.errors import ExtractorError, InputError
 from aceslam.features.extractors import AceEncoder, Extractor, XFeatDense, build_extractor
+from aceslam.features.onnx_runtime import OPSET, onnx_bytes
 from aceslam.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
-OPSET = 17
 #: How the client turns an image into the model input and a descriptor cell into a pixel.
 PREPROCESS = (
     "gray = cv2.cvtColor(rgb, COLOR_RGB2GRAY); if scale != 1: gray = cv2.resize(gray, "
@@ -72,23 +69,6 @@ class _DescriptorMapModule(torch.nn.Module):
         return self.extractor.descriptor_map(gray)
 
 
-def _onnx_bytes(module: torch.nn.Module, example: torch.Tensor, names: tuple[str, str], dynamic: dict) -> bytes:
-    sink: Any = io.BytesIO()  # the model goes to disk in one atomic write (the exporter takes file objects)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the exporter's deprecation and tracer chatter
-        torch.onnx.export(
-            module,
-            (example,),
-            sink,
-            input_names=[names[0]],
-            output_names=[names[1]],
-            dynamic_axes=dynamic,
-            opset_version=OPSET,
-            dynamo=False,
-        )
-    return sink.getvalue()
-
-
 def export_extractor_bytes(extractor: Extractor) -> bytes:
     """The ONNX model of a dense extractor's ``descriptor_map`` (see module docstring)."""
     if not isinstance(extractor, (XFeatDense, AceEncoder)):
@@ -96,7 +76,7 @@ def export_extractor_bytes(extractor: Extractor) -> bytes:
     module = _DescriptorMapModule(extractor).eval().cpu()
     example = torch.rand(1, 1, 240, 320)
     dynamic = {"gray": {2: "height", 3: "width"}, "descriptors": {2: "height_8", 3: "width_8"}}
-    return _onnx_bytes(module, example, ("gray", "descriptors"), dynamic)
+    return onnx_bytes(module, example, ("gray", "descriptors"), dynamic)
 
 
 def export_extractor(out_dir: str | Path, config: FeatureConfig | None = None) -> tuple[Path, ExtractorModelInfo]:
@@ -125,7 +105,7 @@ def export_head_bytes(head: torch.nn.Module, descriptor_dim: int) -> bytes:
     module = head.eval().float().cpu()
     example = torch.nn.functional.normalize(torch.randn(16, descriptor_dim), dim=1)
     dynamic = {"descriptors": {0: "n"}, "scene_coords": {0: "n"}}
-    return _onnx_bytes(module, example, ("descriptors", "scene_coords"), dynamic)
+    return onnx_bytes(module, example, ("descriptors", "scene_coords"), dynamic)
 
 
 def export_head(out_dir: str | Path, artifact) -> Path:

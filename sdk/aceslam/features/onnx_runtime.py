@@ -54,11 +54,23 @@ class XFeatOutputs(torch.nn.Module):
         return raw, n.keypoint_head(F.pixel_unshuffle(x, 8)), n.heatmap_head(raw)
 
 
-def _export(module: XFeatOutputs, shape: tuple[int, ...]) -> bytes:
+def onnx_bytes(module: torch.nn.Module, example: torch.Tensor, names: tuple[str, ...], dynamic: dict | None = None) -> bytes:
+    """``module`` traced on ``example`` to ONNX bytes (legacy TorchScript exporter: the torch.export
+    one needs ``onnxscript``, not a dependency); ``names``: the input's, then the outputs' (as many
+    as given), ``dynamic``: dynamic axes by name."""
     sink: Any = io.BytesIO()
     with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
         warnings.simplefilter("ignore")  # the exporter's deprecation and tracer chatter
-        torch.onnx.export(module, (torch.rand(shape),), sink, input_names=["gray"], opset_version=OPSET, dynamo=False)
+        torch.onnx.export(
+            module,
+            (example,),
+            sink,
+            input_names=[names[0]],
+            output_names=list(names[1:]) or None,
+            dynamic_axes=dynamic,
+            opset_version=OPSET,
+            dynamo=False,
+        )
     return sink.getvalue()
 
 
@@ -94,5 +106,5 @@ class OnnxXFeat:
         cache_key = (self.weights_sha256, shape, self.heads)
         with _export_lock:
             if cache_key not in _exported:
-                _exported[cache_key] = _export(self.module, shape)
+                _exported[cache_key] = onnx_bytes(self.module, torch.rand(shape), ("gray",))
             return _exported[cache_key]
