@@ -6,7 +6,7 @@ the thread choice: ``auto`` (SlamConfig.cpu_threads=None: the CPUs other program
 ``2 threads`` fixed, the old behaviour. Rows alternate idle / busy so drift of a shared machine
 falls on both.
 
-    python benchmarks/busy.py [--frames 40] [--realtime-frames 150]
+    python benchmarks/busy.py [--sequences synthetic-static tum_fr1_rpy bonn_crowd_head] [--frames 40] [--realtime-frames 150]
 """
 
 from __future__ import annotations
@@ -23,10 +23,10 @@ import torch
 
 from aceslam.eval.ate import ate_rmse
 from aceslam.eval.report import camera_rate_summary
-from aceslam.io.synthetic import SyntheticSequence, preset
-from aceslam.io.tum import TumSequence, write_tum_sequence
+from aceslam.io.tum import TumSequence
 from aceslam.presets import preset_config
 from aceslam.slam.runner import run_slam
+from slam import materialise, sequences
 
 SPIN = "import time, sys\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end:\n    pass\n"
 
@@ -69,6 +69,7 @@ def one_run(seq, mode: str, threads: int | None, busy_s: float | None) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sequences", nargs="+", default=["synthetic-static"], help="as benchmarks/slam.py names them")
     ap.add_argument("--frames", type=int, default=40, help="offline frames per run")
     ap.add_argument("--realtime-frames", type=int, default=150, help="real-time frames per run (0 = skip)")
     ap.add_argument("--busy-s", type=float, default=900.0, help="upper bound of one competing load, seconds")
@@ -76,23 +77,27 @@ def main() -> None:
     print(
         f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, {torch.get_num_threads()} threads by default"
     )
-    print("mode | threads | machine | s/frame | frames SLAM took % | frames posed % | latency p95 ms | RT-factor | online ATE cm")
+    print(
+        "sequence | mode | threads | machine | s/frame | frames SLAM took % | frames posed % | latency p95 ms"
+        " | RT-factor | online ATE cm"
+    )
+    rows = [("offline", t, b) for t in (None, 2) for b in (None, args.busy_s)]
+    if args.realtime_frames:
+        rows += [("realtime", None, None), ("realtime", None, args.busy_s)]
+    n = max(args.frames, args.realtime_frames)
     with tempfile.TemporaryDirectory() as tmp:
-        n = max(args.frames, args.realtime_frames)
-        write_tum_sequence(SyntheticSequence(preset("demo", num_frames=n, seed=7)), Path(tmp) / "s")
-        rows = [("offline", t, b) for t in (None, 2) for b in (None, args.busy_s)]
-        if args.realtime_frames:
-            rows += [("realtime", None, None), ("realtime", None, args.busy_s)]
-        for mode, threads, busy in rows:
-            frames = args.frames if mode == "offline" else args.realtime_frames
-            r = one_run(TumSequence(Path(tmp) / "s", max_frames=frames), mode, threads, busy)
-            p95 = "-" if r["p95"] is None else f"{r['p95']:.0f}"
-            print(
-                f"{mode} | {'auto' if threads is None else threads} | {'one core busy' if busy else 'idle'}"
-                f" | {r['s_per_frame']:.3f} | {r['slam']:.0f} | {r['posed']:.0f}"
-                f" | {p95} | {r['rt']:.2f} | {r['ate_cm']:.2f}",
-                flush=True,
-            )
+        for name, seq in sequences(n, args.sequences):
+            root = materialise(name, seq, Path(tmp)).folder
+            for mode, threads, busy in rows:
+                frames = args.frames if mode == "offline" else args.realtime_frames
+                r = one_run(TumSequence(root, max_frames=frames), mode, threads, busy)
+                p95 = "-" if r["p95"] is None else f"{r['p95']:.0f}"
+                print(
+                    f"{name} | {mode} | {'auto' if threads is None else threads} | {'one core busy' if busy else 'idle'}"
+                    f" | {r['s_per_frame']:.3f} | {r['slam']:.0f} | {r['posed']:.0f}"
+                    f" | {p95} | {r['rt']:.2f} | {r['ate_cm']:.2f}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":
