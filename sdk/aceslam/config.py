@@ -168,10 +168,11 @@ class MovingConfig:
         0.2  # dense features with more moving than static keypoints within this (3D, camera frame) are masked, metres
     )
     map_check: bool = True  # masked features the map already explains at the frame's pose are static again
+    max_rotation_deg: float = 30.0  # no mask for a frame turned more than this from its reference, degrees (0 = no limit)
 
     def __post_init__(self) -> None:
-        if self.threshold_m < 0 or self.radius_m <= 0:
-            raise ConfigError("moving threshold_m must be >= 0 (0 = off) and radius_m > 0")
+        if self.threshold_m < 0 or self.radius_m <= 0 or self.max_rotation_deg < 0:
+            raise ConfigError("moving threshold_m (0 = off), max_rotation_deg (0 = no limit) must be >= 0 and radius_m > 0")
 
 
 @dataclass(frozen=True)

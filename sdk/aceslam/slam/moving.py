@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from aceslam.config import SlamConfig
+from aceslam.geometry import rotation_angle_deg
 from aceslam.reloc.heads import SceneHead
 from aceslam.slam.frames import Keyframe, to_world
 from aceslam.slam.tracker import Tracker
@@ -88,15 +89,21 @@ class MovingContent:
     def __init__(self, config: SlamConfig, head: SceneHead, tracker: Tracker, timer: StageTimer) -> None:
         self.config, self.head, self.tracker, self.timer = config, head, tracker, timer
 
-    def mark(self, frame: Keyframe, posed: bool) -> None:
-        """Before the frame's pose is known (``posed`` False): the keypoints matched to the
-        reference's moving ones; once posed, also those whose world point moved since the reference."""
+    def mark(self, frame: Keyframe, posed: bool, guess_world_from_cam: np.ndarray | None = None) -> None:
+        """Before the frame's pose is known (``posed`` False; ``guess_world_from_cam``: its
+        expected pose, e.g. the last one): the keypoints matched to the reference's moving ones;
+        once posed, also those whose world point moved since the reference. Nothing is marked when
+        the frame is turned from its reference by more than ``moving.max_rotation_deg``."""
         mcfg = self.config.moving
         a = frame.features
         if mcfg.threshold_m <= 0 or frame.ref is None or self.config.tracking.match_min_similarity >= 1.0:
             return
         ref = frame.ref.features
         if a.track_descriptors_KD is None or ref.track_descriptors_KD is None:
+            return
+        pose = frame.world_from_cam if posed else guess_world_from_cam
+        if pose is not None and not self._views_comparable(pose, frame.ref.world_from_cam):
+            frame.moved_K = frame.moving_K = frame.static_N = None
             return
         assert a.track_points_K3 is not None and ref.track_points_K3 is not None
         with self.timer.stage("moving_content"):
@@ -122,6 +129,15 @@ class MovingContent:
             frame.static_N = static_features(a.points_cam_N3, a.track_points_K3, moving, matched, mcfg.radius_m)
             if posed and mcfg.map_check:
                 self._unmask_mapped(frame)
+
+    def _views_comparable(self, world_from_a: np.ndarray, world_from_b: np.ndarray) -> bool:
+        """Whether two views are turned by at most ``moving.max_rotation_deg`` from each other.
+        Why: XFeat's descriptors are not rotation invariant; across a larger turn (a fast pan
+        while keyframes wait) most mutual matches are wrong, and wrong matches look like motion:
+        on fr1/rpy in real time 84% of the matches over a turn above 30° were, at ground-truth
+        poses, 'moved' (docs/design.md#moving.max_rotation_deg)."""
+        limit = self.config.moving.max_rotation_deg
+        return limit <= 0 or rotation_angle_deg(world_from_a[:3, :3].T @ world_from_b[:3, :3]) <= limit
 
     def _unmask_mapped(self, frame: Keyframe) -> None:
         """Mark static again the masked dense features of a posed ``frame`` whose map prediction

@@ -98,9 +98,9 @@ class AceSlam:
         ref = self.keyframes[-min(len(self.keyframes), back)]
         check = self.keyframes[-2 * back] if len(self.keyframes) >= 2 * back else None
         frame = Keyframe(feats, np.eye(4), 0.0, ref=ref, check=check)
-        self.moving.mark(frame, posed=False)
+        prior = self.latest.world_from_cam if self.latest is not None else None
+        self.moving.mark(frame, posed=False, guess_world_from_cam=prior)
         with self.timer.stage("relocalize"):
-            prior = self.latest.world_from_cam if self.latest is not None else None
             priors = self.tracker.priors(self.latest, self.previous, feats.timestamp)
             r = self.tracker.relocalize(feats, priors, frame=frame)
         pose = r.world_from_cam if r.success else prior

@@ -3,7 +3,13 @@
 import numpy as np
 import torch
 
-from aceslam.slam.moving import inherited_flags, moved_keypoints, static_features
+from aceslam.config import SlamConfig
+from aceslam.features.extractors import FrameFeatures
+from aceslam.reloc.heads import build_head
+from aceslam.slam.frames import Keyframe
+from aceslam.slam.moving import MovingContent, inherited_flags, moved_keypoints, static_features
+from aceslam.slam.tracker import Tracker
+from aceslam.timing import StageTimer
 
 
 def _pose(t):
@@ -64,3 +70,59 @@ def test_crowd_gate_measures_the_camera_speed_from_median_positions():
             assert gate.camera_speed(6 / 30) is None  # 0.2 s of history: too little
     assert abs(gate.camera_speed(2.0) - 0.3) < 0.05
     assert gate.update(2.0, share=0.5)  # fast when the view filled: no wait
+
+
+def _frame(points_K3: torch.Tensor, descriptors_KD: torch.Tensor, index: int) -> FrameFeatures:
+    n = len(points_K3)
+    return FrameFeatures(
+        index,
+        0.1 * index,
+        descriptors_KD,
+        points_K3,
+        np.zeros((n, 2), np.float32),
+        np.zeros((n, 3), np.uint8),
+        descriptors_KD,
+        points_K3,
+    )
+
+
+def _rot_y(deg: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    a = np.radians(deg)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T[:3, 3] = t
+    return T
+
+
+def test_no_mask_across_a_turn_larger_than_the_limit():
+    """Matches across a large turn are mostly wrong, so a frame turned from its reference by more
+    than ``moving.max_rotation_deg`` is not masked; below the limit the mover is found."""
+    gen = torch.Generator().manual_seed(0)
+    desc = torch.nn.functional.normalize(torch.randn(40, 64, generator=gen), dim=1)
+    ref_pts = torch.rand(40, 3, generator=gen) * torch.tensor([2.0, 2.0, 1.0]) + torch.tensor([-1.0, -1.0, 2.0])
+    config = SlamConfig().with_overrides(moving={"max_rotation_deg": 25.0, "map_check": False})
+    head = build_head(64, config.head)
+    moving = MovingContent(config, head, Tracker(config, head, gen), StageTimer())
+    ref = Keyframe(_frame(ref_pts, desc, 0), np.eye(4), 1.0)
+
+    def marked(world_from_cam: np.ndarray) -> Keyframe:
+        # the same world points seen from ``world_from_cam``; the first 10 walked 40 cm along x
+        world = ref_pts.double().numpy()
+        world[:10, 0] += 0.4
+        cam = (world - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
+        frame = Keyframe(_frame(torch.as_tensor(cam, dtype=torch.float32), desc, 1), world_from_cam, 0.0, ref=ref)
+        moving.mark(frame, posed=True)
+        return frame
+
+    small = marked(_rot_y(20.0))
+    assert small.moving_K is not None and small.moving_K.tolist() == [True] * 10 + [False] * 30
+    assert small.static_share < 1.0
+    large = marked(_rot_y(30.0))
+    assert large.moving_K is None and large.static_share == 1.0
+    # the same turn without a limit is masked: the limit, not the geometry, let it through
+    unlimited = MovingContent(
+        config.with_overrides(moving={"max_rotation_deg": 0.0, "map_check": False}), head, moving.tracker, StageTimer()
+    )
+    frame = Keyframe(large.features, large.world_from_cam, 0.0, ref=ref)
+    unlimited.mark(frame, posed=True)
+    assert frame.moving_K is not None and int(frame.moving_K.sum()) == 10
