@@ -221,7 +221,7 @@ def test_a_view_mostly_on_moving_content_waits_to_become_a_keyframe():
             True, prior.reshape(-1, 4, 4)[-1].copy(), 0.9, 58, 64
         )
 
-        def half_moving(frame, posed):  # frames 2-9: half of the features on moving content
+        def half_moving(frame, posed, guess_world_from_cam=None):  # frames 2-9: half of the features on moving content
             if posed and 2 <= frame.features.index <= 9:
                 frame.static_N = torch.arange(len(frame.features)) % 2 == 0
 
@@ -254,7 +254,7 @@ def test_a_view_filled_with_moving_content_waits_only_when_the_camera_was_slow()
             True, prior.reshape(-1, 4, 4)[-1] @ step, 0.9, 58, 64
         )
 
-        def half_moving(frame, posed):  # frames first..last: half of the features on moving content
+        def half_moving(frame, posed, guess_world_from_cam=None):  # frames first..last: half of the features on moving content
             if posed and first <= frame.features.index <= last:
                 frame.static_N = torch.arange(len(frame.features)) % 2 == 0
 
