@@ -90,10 +90,11 @@ class MovingContent:
         self.config, self.head, self.tracker, self.timer = config, head, tracker, timer
 
     def mark(self, frame: Keyframe, posed: bool, guess_world_from_cam: np.ndarray | None = None) -> None:
-        """Before the frame's pose is known (``posed`` False; ``guess_world_from_cam``: its
-        expected pose, e.g. the last one): the keypoints matched to the reference's moving ones;
-        once posed, also those whose world point moved since the reference. Nothing is marked when
-        the frame is turned from its reference by more than ``moving.max_rotation_deg``."""
+        """Before the frame's pose is known (``posed`` False): the keypoints matched to the
+        reference's moving ones; once posed, also those whose world point moved since the reference.
+        Nothing is marked when the frame is turned from its reference by more than
+        ``moving.max_rotation_deg`` at ``guess_world_from_cam`` (its expected pose, the last one)
+        and, once posed, at its estimated pose too: one wrong estimate alone must not lift the mask."""
         mcfg = self.config.moving
         a = frame.features
         if mcfg.threshold_m <= 0 or frame.ref is None or self.config.tracking.match_min_similarity >= 1.0:
@@ -101,8 +102,9 @@ class MovingContent:
         ref = frame.ref.features
         if a.track_descriptors_KD is None or ref.track_descriptors_KD is None:
             return
-        pose = frame.world_from_cam if posed else guess_world_from_cam
-        if pose is not None and not self._views_comparable(pose, frame.ref.world_from_cam):
+        ref_pose = frame.ref.world_from_cam
+        turned = guess_world_from_cam is not None and not self._views_comparable(guess_world_from_cam, ref_pose)
+        if turned and (not posed or not self._views_comparable(frame.world_from_cam, ref_pose)):
             frame.moved_K = frame.moving_K = frame.static_N = None
             return
         assert a.track_points_K3 is not None and ref.track_points_K3 is not None

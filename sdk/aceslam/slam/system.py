@@ -107,7 +107,7 @@ class AceSlam:
         assert pose is not None  # initialized: there is a latest frame
         frame.world_from_cam, frame.inlier_ratio = pose.copy(), r.inlier_ratio
         if r.success:
-            self.moving.mark(frame, posed=True)
+            self.moving.mark(frame, posed=True, guess_world_from_cam=prior)
         share = frame.static_share
         decision = self.policy.decide(feats.timestamp, r.success, r.inlier_ratio, share)
         if decision.usable:

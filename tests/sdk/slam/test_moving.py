@@ -96,7 +96,8 @@ def _rot_y(deg: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
 
 def test_no_mask_across_a_turn_larger_than_the_limit():
     """Matches across a large turn are mostly wrong, so a frame turned from its reference by more
-    than ``moving.max_rotation_deg`` is not masked; below the limit the mover is found."""
+    than ``moving.max_rotation_deg`` (at its last and its estimated pose) is not masked; below the
+    limit the mover is found."""
     gen = torch.Generator().manual_seed(0)
     desc = torch.nn.functional.normalize(torch.randn(40, 64, generator=gen), dim=1)
     ref_pts = torch.rand(40, 3, generator=gen) * torch.tensor([2.0, 2.0, 1.0]) + torch.tensor([-1.0, -1.0, 2.0])
@@ -111,14 +112,18 @@ def test_no_mask_across_a_turn_larger_than_the_limit():
         world[:10, 0] += 0.4
         cam = (world - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
         frame = Keyframe(_frame(torch.as_tensor(cam, dtype=torch.float32), desc, 1), world_from_cam, 0.0, ref=ref)
-        moving.mark(frame, posed=True)
+        moving.mark(frame, posed=True, guess_world_from_cam=guess if guess is not None else world_from_cam)
         return frame
 
+    guess = None
     small = marked(_rot_y(20.0))
     assert small.moving_K is not None and small.moving_K.tolist() == [True] * 10 + [False] * 30
     assert small.static_share < 1.0
     large = marked(_rot_y(30.0))
     assert large.moving_K is None and large.static_share == 1.0
+    # one estimate turned by 30 deg while the last pose was not: the mask stays
+    guess = _rot_y(10.0)
+    assert marked(_rot_y(30.0)).moving_K is not None
     # the same turn without a limit is masked: the limit, not the geometry, let it through
     unlimited = MovingContent(
         config.with_overrides(moving={"max_rotation_deg": 0.0, "map_check": False}), head, moving.tracker, StageTimer()
