@@ -136,7 +136,7 @@ class MovingContent:
         """Whether two views are turned by at most ``moving.max_rotation_deg`` from each other.
         Why: XFeat's descriptors are not rotation invariant; across a larger turn (a fast pan
         while keyframes wait) most mutual matches are wrong, and wrong matches look like motion:
-        on fr1/rpy in real time 84% of the matches over a turn above 30° were, at ground-truth
+        on fr1/rpy in real time 84–93% of the matches over a turn above 30° were, at ground-truth
         poses, 'moved' (docs/design.md#moving.max_rotation_deg)."""
         limit = self.config.moving.max_rotation_deg
         return limit <= 0 or rotation_angle_deg(world_from_a[:3, :3].T @ world_from_b[:3, :3]) <= limit

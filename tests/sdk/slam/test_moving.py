@@ -5,6 +5,7 @@ import torch
 
 from aceslam.config import SlamConfig
 from aceslam.features.extractors import FrameFeatures
+from aceslam.geometry import rotation_exp
 from aceslam.reloc.heads import build_head
 from aceslam.slam.frames import Keyframe
 from aceslam.slam.moving import MovingContent, inherited_flags, moved_keypoints, static_features
@@ -86,11 +87,9 @@ def _frame(points_K3: torch.Tensor, descriptors_KD: torch.Tensor, index: int) ->
     )
 
 
-def _rot_y(deg: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
-    a = np.radians(deg)
+def _rot_y(deg: float) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
-    T[:3, 3] = t
+    T[:3, :3] = rotation_exp(np.array([0.0, np.radians(deg), 0.0]))
     return T
 
 
@@ -106,24 +105,23 @@ def test_no_mask_across_a_turn_larger_than_the_limit():
     moving = MovingContent(config, head, Tracker(config, head, gen), StageTimer())
     ref = Keyframe(_frame(ref_pts, desc, 0), np.eye(4), 1.0)
 
-    def marked(world_from_cam: np.ndarray) -> Keyframe:
+    def marked(world_from_cam: np.ndarray, last_world_from_cam: np.ndarray | None = None) -> Keyframe:
         # the same world points seen from ``world_from_cam``; the first 10 walked 40 cm along x
         world = ref_pts.double().numpy()
         world[:10, 0] += 0.4
         cam = (world - world_from_cam[:3, 3]) @ world_from_cam[:3, :3]
         frame = Keyframe(_frame(torch.as_tensor(cam, dtype=torch.float32), desc, 1), world_from_cam, 0.0, ref=ref)
-        moving.mark(frame, posed=True, guess_world_from_cam=guess if guess is not None else world_from_cam)
+        last = world_from_cam if last_world_from_cam is None else last_world_from_cam
+        moving.mark(frame, posed=True, guess_world_from_cam=last)
         return frame
 
-    guess = None
     small = marked(_rot_y(20.0))
     assert small.moving_K is not None and small.moving_K.tolist() == [True] * 10 + [False] * 30
     assert small.static_share < 1.0
     large = marked(_rot_y(30.0))
     assert large.moving_K is None and large.static_share == 1.0
     # one estimate turned by 30 deg while the last pose was not: the mask stays
-    guess = _rot_y(10.0)
-    assert marked(_rot_y(30.0)).moving_K is not None
+    assert marked(_rot_y(30.0), last_world_from_cam=_rot_y(10.0)).moving_K is not None
     # the same turn without a limit is masked: the limit, not the geometry, let it through
     unlimited = MovingContent(
         config.with_overrides(moving={"max_rotation_deg": 0.0, "map_check": False}), head, moving.tracker, StageTimer()

@@ -125,6 +125,7 @@ def test_finalize_trains_every_keyframe_then_restores_the_learning_rate():
         {"tracking": {"max_consecutive_failures": -1}},
         {"moving": {"threshold_m": -0.1}},
         {"moving": {"radius_m": 0.0}},
+        {"moving": {"max_rotation_deg": -1.0}},
         {"keyframes": {"min_static_share": -0.1}},
         {"keyframes": {"min_static_share": 1.5}},
         {"keyframes": {"max_wait_s": -1.0}},
