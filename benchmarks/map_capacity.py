@@ -34,6 +34,11 @@ from reloc import add_scene_args, make_sequence  # noqa: E402
 VARIANTS: dict[str, tuple[dict | None, dict]] = {
     "streamed-4k": (None, {}),
     "streamed-12k": (None, {"steps": 12000}),
+    "streamed-4k-lr0.01": (None, {"lr_ratio": 0.01}),
+    "streamed-4k-lr0.001": (None, {"lr_ratio": 0.001}),
+    "streamed-1k-b1024": (None, {"steps": 1000, "batch_size": 1024}),
+    "streamed-4k-b1024": (None, {"batch_size": 1024}),
+    "streamed-4k-b1024-lr0.01": (None, {"batch_size": 1024, "lr_ratio": 0.01}),
     "fresh-128x16-12k": ({}, {"steps": 12000}),
     "fresh-256x16-12k": ({"hidden": 256}, {"steps": 12000}),
     "fresh-128x24-12k": ({"grid": 24}, {"steps": 12000}),

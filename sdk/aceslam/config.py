@@ -251,8 +251,8 @@ class FlowConfig:
     reprojection_px: float = 4.0  # inlier threshold, pixels at ``scale`` (SLAM's centres jitter by cm)
     min_inliers: int = 30  # a pose needs this many inliers
     min_inlier_ratio: float = 0.5  # and this share of the keypoints followed
-    max_velocity_gap_s: float = 0.5  # references further apart give no velocity (centre held), seconds
-    max_speed_mps: float = 1.5  # a faster velocity between two SLAM poses is a tracking jump: centre held
+    velocity_window_s: float = 0.35  # centre and velocity fitted to SLAM's centres of this last span, seconds (one centre: held)
+    max_speed_mps: float = 1.5  # a faster fitted velocity is a tracking jump: centre held
     worker_nice: int = 10  # extraction and SLAM threads run this much nicer than the camera thread (Linux)
 
     def __post_init__(self) -> None:
@@ -262,6 +262,7 @@ class FlowConfig:
             not 0 <= self.worker_nice <= 19
             or not 0 < self.scale <= 1
             or self.reprojection_px <= 0
+            or self.velocity_window_s < 0
             or not 0 <= self.min_inlier_ratio <= 1
         ):
             raise ConfigError(f"invalid flow config: {self}")

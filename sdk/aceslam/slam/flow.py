@@ -9,8 +9,8 @@ forward–backward checked: small motions, so cheap and reliable), then
 
 * its **rotation** is measured: 2-ray RANSAC + Kabsch between the points' directions from the
   camera centre and the flowed pixels' viewing rays (world points from SLAM, so no drift builds up);
-* its **centre** is predicted: the newest SLAM pose moved by the velocity of the last two
-  (measured, PnP on the same points was off by 2.4 cm median on fr1/rpy, where depth and colour
+* its **centre** is predicted: a constant-velocity fit to SLAM's centres of the last 0.35 s,
+  moved on to the frame's time (measured, PnP on the same points was off by 2.4 cm median on fr1/rpy, where depth and colour
   are not in sync under fast rotation, against 0.1 cm for this prediction: docs/experiments.md).
 
 Points that disagree (people, mismatches) are dropped; a SLAM pose arriving late brings its
@@ -81,13 +81,16 @@ class FlowTracker:
         self._image: np.ndarray | None = None  # the newest frame's flow image
         self._pixels_N2 = np.zeros((0, 2), np.float32)  # where the points are in it
         self._world_N3 = np.zeros((0, 3))
-        self._anchor: np.ndarray | None = None  # the newest SLAM pose (4×4) and its time
+        # SLAM's recent camera centres (time, (3,)), and the constant-velocity fit to them: the
+        # centre at the newest time and the velocity
+        self._centres: list[tuple[float, np.ndarray]] = []
         self._anchor_time = -np.inf
+        self._anchor_centre_3 = np.zeros(3)
         self._velocity_3 = np.zeros(3)
 
     @property
     def has_reference(self) -> bool:
-        return self._anchor is not None and len(self._world_N3) > 0
+        return bool(self._centres) and len(self._world_N3) > 0
 
     def _resize(self, gray_HW: np.ndarray) -> np.ndarray:
         return gray_HW if self.config.scale == 1.0 else cv2.resize(gray_HW, self.size, interpolation=cv2.INTER_AREA)
@@ -108,13 +111,7 @@ class FlowTracker:
         metres, its pose and time (s; it may be older than frames already tracked here). Its
         keypoints join the followed points; returns how many did."""
         cfg = self.config
-        if self._anchor is not None and 0 < timestamp - self._anchor_time <= cfg.max_velocity_gap_s:
-            v = (world_from_cam[:3, 3] - self._anchor[:3, 3]) / (timestamp - self._anchor_time)
-            self._velocity_3 = v if np.linalg.norm(v) <= cfg.max_speed_mps else np.zeros(3)
-        elif timestamp > self._anchor_time:
-            self._velocity_3 = np.zeros(3)
-        if timestamp >= self._anchor_time:
-            self._anchor, self._anchor_time = np.array(world_from_cam, dtype=np.float64), timestamp
+        self._fit_motion(np.asarray(world_from_cam, dtype=np.float64)[:3, 3], timestamp)
         pts = np.asarray(points_cam_K3, dtype=np.float64)
         pts = pts[pts[:, 2] > 0]
         K = self.K_33
@@ -132,9 +129,30 @@ class FlowTracker:
         self._world_N3 = np.concatenate([world, self._world_N3])[: cfg.max_points]
         return int(min(len(px), cfg.max_points))
 
+    def _fit_motion(self, centre_3: np.ndarray, timestamp: float) -> None:
+        """Constant velocity fitted by least squares to SLAM's centres of the last
+        ``velocity_window_s`` (``centre_3`` at ``timestamp`` joins them). Why a fit: each SLAM
+        centre jitters by ~1 cm, and the velocity of the newest two alone, extrapolated over the
+        0.1–0.3 s until the next reference, turned that into cm of error (docs/experiments.md)."""
+        cfg = self.config
+        self._centres.append((timestamp, centre_3))
+        newest = max(t for t, _ in self._centres)
+        self._centres = sorted((c for c in self._centres if c[0] >= newest - cfg.velocity_window_s), key=lambda c: c[0])
+        t_N = np.array([t for t, _ in self._centres]) - newest
+        c_N3 = np.stack([c for _, c in self._centres])
+        self._anchor_time = newest
+        self._anchor_centre_3, self._velocity_3 = c_N3[-1], np.zeros(3)
+        if len(t_N) < 2:  # one centre: no velocity, the centre held
+            return
+        coef_23, *_ = np.linalg.lstsq(np.stack([np.ones_like(t_N), t_N], axis=1), c_N3, rcond=None)
+        if np.linalg.norm(coef_23[1]) > cfg.max_speed_mps:  # a tracking jump, not motion: centre held
+            return
+        self._velocity_3 = coef_23[1]
+        if len(t_N) >= 3:  # two centres fit exactly: the newest stays as tracked
+            self._anchor_centre_3 = coef_23[0]
+
     def _centre(self, timestamp: float) -> np.ndarray:
-        assert self._anchor is not None
-        return self._anchor[:3, 3] + self._velocity_3 * (timestamp - self._anchor_time)
+        return self._anchor_centre_3 + self._velocity_3 * (timestamp - self._anchor_time)
 
     def track(self, gray_HW: np.ndarray, timestamp: float) -> FlowPose:
         """The pose of a new frame (full-size grey uint8, seconds), from the previous one by flow."""

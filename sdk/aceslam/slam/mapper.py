@@ -121,14 +121,15 @@ class Mapper:
             movable.append(True)
         return window, movable
 
-    def map_steps(self, frames: list[Keyframe], steps: int, poll: PollFn = _no_poll) -> None:
-        """``steps`` minibatch steps on features sampled from ``frames`` at their fixed poses."""
-        mcfg = self.config.mapping
+    def map_steps(self, frames: list[Keyframe], steps: int, poll: PollFn = _no_poll, batch_size: int = 0) -> None:
+        """``steps`` minibatch steps of ``batch_size`` (0: the mapping's) features sampled from
+        ``frames`` at their fixed poses."""
+        batch = batch_size or self.config.mapping.batch_size
         with self.timer.stage("feature_sampling"):
-            desc, target = self._sample(frames, mcfg.batch_size * steps)
+            desc, target = self._sample(frames, batch * steps)
         for s in range(steps if len(desc) else 0):
             with self.timer.stage("map_step"):
-                sl = slice(s * mcfg.batch_size, (s + 1) * mcfg.batch_size)
+                sl = slice(s * batch, (s + 1) * batch)
                 self._step(desc[sl], target[sl])
             poll()
 
@@ -149,7 +150,7 @@ class Mapper:
                 scale = 1.0 - (1.0 - fcfg.lr_ratio) * c / max(chunks - 1, 1)
                 for g, lr in zip(self.optimizer.param_groups, base):
                     g["lr"] = lr * scale
-                self.map_steps(list(keyframes), per_cycle)
+                self.map_steps(list(keyframes), per_cycle, batch_size=fcfg.batch_size)
                 if progress is not None:
                     progress((c + 1) * per_cycle, chunks * per_cycle)
         finally:

@@ -97,7 +97,33 @@ def test_flow_off_poses_only_slam_frames():
     assert len(run.posed_trajectory) == len(run.online_trajectory)
 
 
-@pytest.mark.parametrize("bad", [{"scale": 0.0}, {"max_points": 2}, {"worker_nice": 25}, {"reprojection_px": -1.0}])
+def test_centre_fitted_to_jittery_slam_centres(scene):
+    """SLAM's centres jitter by ~1 cm: the constant-velocity fit over the window predicts the
+    centre 0.2 s ahead far better than the velocity of the newest two; older centres leave the
+    window; a jump beyond max_speed_mps holds the centre instead of flying off."""
+    cfg = FlowConfig(velocity_window_s=0.35)
+    rng = np.random.default_rng(3)
+    v_true = np.array([0.3, -0.1, 0.05])  # m/s
+    times = np.arange(0.0, 1.0, 0.1)  # SLAM's 10 poses a second
+    fit_err, pair_err = [], []
+    for trial in range(50):
+        tracker = FlowTracker(cfg, scene.intrinsics)
+        centres = [v_true * t + rng.normal(0, 0.01, 3) for t in times]
+        for t, c in zip(times, centres):
+            tracker._fit_motion(c, t)
+        ahead = times[-1] + 0.2
+        fit_err.append(np.linalg.norm(tracker._centre(ahead) - v_true * ahead))
+        pair_v = (centres[-1] - centres[-2]) / 0.1
+        pair_err.append(np.linalg.norm(centres[-1] + pair_v * 0.2 - v_true * ahead))
+    assert len(tracker._centres) == 4  # 0.6 .. 0.9 s: the last 0.35 s
+    assert np.median(fit_err) < 0.5 * np.median(pair_err), (np.median(fit_err), np.median(pair_err))
+    tracker._fit_motion(np.array([2.0, 0.0, 0.0]), 1.0)  # 1.9 m in 0.1 s: a tracking jump
+    assert np.allclose(tracker._velocity_3, 0) and np.allclose(tracker._centre(1.5), [2.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "bad", [{"scale": 0.0}, {"max_points": 2}, {"worker_nice": 25}, {"reprojection_px": -1.0}, {"velocity_window_s": -0.1}]
+)
 def test_bad_flow_config_is_a_config_error(bad):
     with pytest.raises(ConfigError, match="flow"):
         FlowConfig(**bad)
