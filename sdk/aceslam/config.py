@@ -207,10 +207,13 @@ class FinalizeConfig:
 
     steps: int = 4000  # map steps over all keyframes at their poses (0 = no finalize)
     lr_ratio: float = 0.1  # the learning rate decays linearly to this share of its value
+    batch_size: int = 0  # features per finalize step (0 = mapping.batch_size)
 
     def __post_init__(self) -> None:
         if self.steps < 0 or not 0.0 < self.lr_ratio <= 1.0:
             raise ConfigError(f"finalize steps must be >= 0 and lr_ratio in (0, 1], got {self.steps}, {self.lr_ratio}")
+        if self.batch_size < 0:
+            raise ConfigError(f"finalize.batch_size must be >= 0, got {self.batch_size}")
 
 
 @dataclass(frozen=True)
