@@ -132,7 +132,7 @@ class FlowTracker:
     def _fit_motion(self, centre_3: np.ndarray, timestamp: float) -> None:
         """Constant velocity fitted by least squares to SLAM's centres of the last
         ``velocity_window_s`` (``centre_3`` at ``timestamp`` joins them). Why a fit: each SLAM
-        centre jitters by ~1 cm, and the velocity of the newest two alone, extrapolated over the
+        centre jitters by 1–2 cm, and the velocity of the newest two alone, extrapolated over the
         0.1–0.3 s until the next reference, turned that into cm of error (docs/experiments.md)."""
         cfg = self.config
         self._centres.append((timestamp, centre_3))

@@ -106,7 +106,7 @@ def test_centre_fitted_to_jittery_slam_centres(scene):
     v_true = np.array([0.3, -0.1, 0.05])  # m/s
     times = np.arange(0.0, 1.0, 0.1)  # SLAM's 10 poses a second
     fit_err, pair_err = [], []
-    for trial in range(50):
+    for _ in range(50):
         tracker = FlowTracker(cfg, scene.intrinsics)
         centres = [v_true * t + rng.normal(0, 0.01, 3) for t in times]
         for t, c in zip(times, centres):

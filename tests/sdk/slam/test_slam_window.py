@@ -114,12 +114,23 @@ def test_finalize_trains_every_keyframe_then_restores_the_learning_rate():
     assert system.finalize() == 0
 
 
+def test_finalize_batch_size_sets_the_features_per_step():
+    system = _system(refine_global=False)
+    mapper = system.mapper
+    for batch, per_step in [(0, mapper.config.mapping.batch_size), (32, 32)]:
+        mapper.config = mapper.config.with_overrides(mapping={"steps_per_cycle": 4}, finalize={"steps": 8, "batch_size": batch})
+        before = mapper.samples_seen
+        assert system.finalize() == 8
+        assert mapper.samples_seen - before == 8 * per_step
+
+
 @pytest.mark.parametrize(
     "bad",
     [
         {"finalize": {"steps": -1}},
         {"finalize": {"lr_ratio": 0.0}},
         {"finalize": {"lr_ratio": 1.5}},
+        {"finalize": {"batch_size": -1}},
         {"tracking": {"motion_model_max_gap_s": -0.1}},
         {"tracking": {"motion_model_max_ratio": 0.0}},
         {"tracking": {"max_consecutive_failures": -1}},
