@@ -10,8 +10,8 @@ forward–backward checked: small motions, so cheap and reliable), then
 * its **rotation** is measured: 2-ray RANSAC + Kabsch between the points' directions from the
   camera centre and the flowed pixels' viewing rays (world points from SLAM, so no drift builds up);
 * its **centre** is predicted: a constant-velocity fit to SLAM's centres of the last 0.35 s,
-  moved on to the frame's time (measured, PnP on the same points was off by 2.4 cm median on fr1/rpy, where depth and colour
-  are not in sync under fast rotation, against 0.1 cm for this prediction: docs/experiments.md).
+  moved on to the frame's time (measured, PnP on the same points was off by 2.4 cm median on
+  fr1/rpy, where depth and colour are not in sync under fast rotation: docs/experiments.md).
 
 Points that disagree (people, mismatches) are dropped; a SLAM pose arriving late brings its
 keypoints in by flowing them once from its image to the newest one. A pose is returned only with
