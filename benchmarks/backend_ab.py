@@ -36,6 +36,8 @@ from reloc import add_scene_args, make_sequence  # noqa: E402
 def copy_system(system):
     """A deep copy of a streamed system (its locks replaced by fresh ones: they cannot be copied)."""
     locks = [system.timer._lock, system.mapper._prepared_lock]
+    if system.live_graph is not None:
+        locks.append(system.live_graph._lock)
     return copy.deepcopy(system, memo={id(lock): threading.Lock() for lock in locks})
 
 

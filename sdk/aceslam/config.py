@@ -218,7 +218,8 @@ class FinalizeConfig:
 
 @dataclass(frozen=True)
 class BackendConfig:
-    """The keyframe pose graph solved after the last frame, before the final refit (docs/design.md#backend)."""
+    """The keyframe pose graph solved after the last frame, before the final refit, and one while
+    the stream runs that corrects the emitted online poses (docs/design.md#backend)."""
 
     enabled: bool = True  # correct the keyframe poses with a pose graph before finalizing (False = as tracked)
     sequential: int = 3  # edges from each keyframe to this many previous keyframes
@@ -230,8 +231,19 @@ class BackendConfig:
     inlier_threshold_m: float = 0.03  # RANSAC residual of an edge's matches, metres
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
     sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees
+    live: bool = (
+        False  # also solve a graph while the stream runs and correct the online poses by it (docs/design.md#backend.live)
+    )
+    live_interval_s: float = 0.3  # live graph: its nodes are keyframes at least this far apart in time, s
+    live_sequential: int = 3  # live graph: edges from each node to this many previous nodes
+    live_loop_candidates: int = 6  # live graph: older nodes near a node's pose tried as loop edges
+    live_edges_per_cycle: int = 4  # live graph: edges computed per mapping cycle at most (a constant cost per cycle)
+    live_solve_every: int = 1  # live graph: solved when this many nodes joined since the last solve (and a loop edge)
 
     def __post_init__(self) -> None:
+        live_counts = (self.live_sequential, self.live_edges_per_cycle, self.live_solve_every)
+        if min(live_counts) < 1 or self.live_loop_candidates < 0 or self.live_interval_s < 0:
+            raise ConfigError(f"invalid live backend config: {self}")
         if self.sequential < 1 or self.loop_candidates < 0 or self.min_inliers < 3 or not 0 <= self.min_inlier_ratio <= 1:
             raise ConfigError(f"invalid backend config: {self}")
         if min(self.loop_max_distance_m, self.loop_max_angle_deg, self.inlier_threshold_m) <= 0:

@@ -126,6 +126,7 @@ def write_outputs(run: SlamRun, sequence: RGBDSequence, out_dir: Path, map_write
         "map_steps_per_s": run.extra["map_steps"] / run.wall_s if run.wall_s > 0 else None,
         "camera_rate": camera_rate_summary(run, gt),
         "pose_graph": run.extra.get("pose_graph"),  # edges and the largest keyframe move (null: not run)
+        "live_graph": run.extra.get("live_graph"),  # nodes, edges and solves of the live graph (null: off)
         "samples_trained": run.system.samples_seen,
         "mean_final_inlier_ratio": float(np.mean([r.inlier_ratio for _, r in run.final])) if run.final else None,
         "moving_content": moving_content_summary(run),

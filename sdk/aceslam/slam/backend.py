@@ -9,6 +9,10 @@ pose is near), solves the pose graph with GTSAM (Levenberg–Marquardt, a Huber 
 so a wrong edge cannot pull the graph), the first keyframe fixed, and moves the keyframes to the
 solution. :meth:`~aceslam.slam.mapper.Mapper.finalize` then refits the map on the corrected poses.
 
+Edges are computed once per pair and kept (:meth:`PoseGraphBackend.cached_edge`): the live graph
+of :mod:`aceslam.slam.drift` builds them while the stream runs, and the graph after the last frame
+adds only the pairs it has not tried.
+
 GTSAM rather than pypose (docs/design.md#backend): a maintained factor-graph library whose
 ``Pose3`` graph with robust noise models is exactly this problem, solved in milliseconds for a
 few hundred keyframes on the CPU, with no autograd graph to build.
@@ -80,10 +84,19 @@ class PoseGraphBackend:
             min_inliers=config.min_inliers,
             min_inlier_ratio=config.min_inlier_ratio,
         )
+        # every pair tried, its edge or None: keyframes are only appended, so an index names one
+        # keyframe for the whole run, and the graph after the last frame reuses the live graph's edges
+        self._edges: dict[tuple[int, int], Edge | None] = {}
 
     def edge(self, keyframes: list[Keyframe], i: int, j: int) -> Edge | None:
         """The relative pose of keyframes ``i`` and ``j`` from their keypoint matches, or None."""
-        kp_i, kp_j = _static_keypoints(keyframes[i]), _static_keypoints(keyframes[j])
+        rel = self.relative(keyframes[i], keyframes[j])
+        return None if rel is None else Edge(i, j, rel[0], rel[1])
+
+    def relative(self, older: Keyframe, newer: Keyframe) -> tuple[np.ndarray, int] | None:
+        """``older_from_newer`` (4×4, metres) and its inlier count from the two frames' static
+        tracking-keypoint matches (3D–3D), or None when too few agree."""
+        kp_i, kp_j = _static_keypoints(older), _static_keypoints(newer)
         if kp_i is None or kp_j is None:
             return None
         in_j, in_i = mutual_matches(kp_j[0], kp_i[0], self.min_similarity)
@@ -91,29 +104,44 @@ class PoseGraphBackend:
             return None
         # j's points mapped into i's camera: the "world" of this RANSAC is keyframe i's camera
         r = ransac_pose(kp_j[1][in_j], kp_i[1][in_i], self.ransac, self.generator)
-        if not r.success:
-            return None
-        return Edge(i, j, r.world_from_cam, r.inliers)
+        return (r.world_from_cam, r.inliers) if r.success else None
 
     def candidates(self, keyframes: list[Keyframe]) -> list[tuple[int, int, bool]]:
         """Pairs ``(i, j, is_loop)``: each keyframe with its previous ``sequential`` keyframes, and
         with up to ``loop_candidates`` older ones whose camera is near (position and viewing direction)."""
-        cfg = self.config
         poses = np.stack([kf.world_from_cam for kf in keyframes])
-        centres, axes = poses[:, :3, 3], poses[:, :3, 2]
+        return [pair for j in range(1, len(keyframes)) for pair in self.pairs_of(poses, j)]
+
+    def pairs_of(
+        self, poses_K44: np.ndarray, j: int, sequential: int | None = None, loop_candidates: int | None = None
+    ) -> list[tuple[int, int, bool]]:
+        """The candidate pairs ``(i, j, is_loop)`` of keyframe ``j`` with older keyframes ``i``, given
+        the poses ``(K, 4, 4)`` of keyframes ``0..K-1`` (K > j; see :meth:`candidates`);
+        ``sequential`` / ``loop_candidates``: other counts than the config's (the live graph's)."""
+        cfg = self.config
+        n_seq = cfg.sequential if sequential is None else sequential
+        n_loop = cfg.loop_candidates if loop_candidates is None else loop_candidates
+        first_seq = max(0, j - n_seq)
+        pairs = [(i, j, False) for i in range(first_seq, j)]
+        if n_loop == 0 or first_seq == 0:
+            return pairs
+        centres, axes = poses_K44[:, :3, 3], poses_K44[:, :3, 2]
         cos_max = np.cos(np.radians(cfg.loop_max_angle_deg))
-        pairs = []
-        for j in range(1, len(keyframes)):
-            first_seq = max(0, j - cfg.sequential)
-            pairs += [(i, j, False) for i in range(first_seq, j)]
-            if cfg.loop_candidates == 0 or first_seq == 0:
-                continue
-            dist = np.linalg.norm(centres[:first_seq] - centres[j], axis=1)
-            near = np.flatnonzero((dist < cfg.loop_max_distance_m) & (axes[:first_seq] @ axes[j] > cos_max))
-            if len(near) > cfg.loop_candidates:  # spread over time, not the nearest cluster only
-                near = near[np.linspace(0, len(near) - 1, cfg.loop_candidates).round().astype(int)]
-            pairs += [(int(i), j, True) for i in near]
-        return pairs
+        dist = np.linalg.norm(centres[:first_seq] - centres[j], axis=1)
+        near = np.flatnonzero((dist < cfg.loop_max_distance_m) & (axes[:first_seq] @ axes[j] > cos_max))
+        if len(near) > n_loop:  # spread over time, not the nearest cluster only
+            near = near[np.linspace(0, len(near) - 1, n_loop).round().astype(int)]
+        return pairs + [(int(i), j, True) for i in near]
+
+    def cached_edge(self, keyframes: list[Keyframe], i: int, j: int) -> Edge | None:
+        """:meth:`edge`, computed once per pair."""
+        if (i, j) not in self._edges:
+            self._edges[(i, j)] = self.edge(keyframes, i, j)
+        return self._edges[(i, j)]
+
+    def known_edges(self, below: int) -> list[Edge]:
+        """The edges computed so far between keyframes ``0..below-1``."""
+        return [e for (_, j), e in list(self._edges.items()) if e is not None and j < below]
 
     def optimize(self, keyframes: list[Keyframe]) -> BackendResult | None:
         """Correct ``keyframes``' poses in place (the first stays); None when there is no graph to solve."""
@@ -121,13 +149,13 @@ class PoseGraphBackend:
             return None
         edges: list[tuple[Edge, bool]] = []
         for i, j, is_loop in self.candidates(keyframes):
-            e = self.edge(keyframes, i, j)
+            e = self.cached_edge(keyframes, i, j)
             if e is not None:
                 edges.append((e, is_loop))
         if not any(is_loop for _, is_loop in edges):
             log.info("pose graph: no loop edge among %d keyframes; poses left as tracked", len(keyframes))
             return None
-        solved, before, after = self._solve(keyframes, [e for e, _ in edges])
+        solved, before, after = self.solve([kf.world_from_cam for kf in keyframes], [e for e, _ in edges])
         moves = [float(np.linalg.norm(p[:3, 3] - kf.world_from_cam[:3, 3])) for p, kf in zip(solved, keyframes)]
         for p, kf in zip(solved, keyframes):
             kf.world_from_cam = p
@@ -141,24 +169,35 @@ class PoseGraphBackend:
         log.info("pose graph: %s", result)
         return result
 
-    def _solve(self, keyframes: list[Keyframe], edges: list[Edge]) -> tuple[list[np.ndarray], float, float]:
+    def solve(
+        self, initial: list[np.ndarray], edges: list[Edge], weak: list[Edge] | None = None, weak_scale: float = 1.0
+    ) -> tuple[list[np.ndarray], float, float]:
+        """The graph of ``edges`` over poses starting at ``initial`` (4×4 each; the first fixed):
+        the solved poses and the robust graph error before and after. ``weak``: more edges, their
+        noise ``weak_scale`` times the config's (e.g. tracking's relative poses)."""
         import gtsam  # imported here: only the backend needs it
 
         cfg = self.config
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        for k, kf in enumerate(keyframes):
-            values.insert(k, gtsam.Pose3(kf.world_from_cam))
-        graph.add(gtsam.NonlinearEqualityPose3(0, gtsam.Pose3(keyframes[0].world_from_cam)))  # the world frame
+        for k, pose in enumerate(initial):
+            values.insert(k, gtsam.Pose3(pose))
+        graph.add(gtsam.NonlinearEqualityPose3(0, gtsam.Pose3(initial[0])))  # the world frame
         sigmas = np.array([np.radians(cfg.sigma_rot_deg)] * 3 + [cfg.sigma_trans_m] * 3)
         noise = gtsam.noiseModel.Robust.Create(
             gtsam.noiseModel.mEstimator.Huber.Create(1.345), gtsam.noiseModel.Diagonal.Sigmas(sigmas)
         )
         for e in edges:
             graph.add(gtsam.BetweenFactorPose3(e.i, e.j, gtsam.Pose3(e.i_from_j), noise))
+        if weak:
+            weak_noise = gtsam.noiseModel.Robust.Create(
+                gtsam.noiseModel.mEstimator.Huber.Create(1.345), gtsam.noiseModel.Diagonal.Sigmas(weak_scale * sigmas)
+            )
+            for e in weak:
+                graph.add(gtsam.BetweenFactorPose3(e.i, e.j, gtsam.Pose3(e.i_from_j), weak_noise))
         before = graph.error(values)
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(50)
         solution = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
         after = graph.error(solution)
-        return [solution.atPose3(k).matrix() for k in range(len(keyframes))], float(before), float(after)
+        return [solution.atPose3(k).matrix() for k in range(len(initial))], float(before), float(after)

@@ -171,7 +171,8 @@ def run_camera_rate(
     def extraction_thread() -> None:
         torch.set_num_threads(max(1, config.features.num_threads))  # per calling thread (OpenMP)
         _be_nicer(config.flow.worker_nice)
-        idle_work = config.realtime_async_window  # prepare the next mapping window while idle
+        # idle: prepare the next mapping window, compute live-graph edges
+        idle_work = config.realtime_async_window or loop.system.live_graph is not None
         try:
             while not slot.drained:
                 item = slot.take(0.005 if idle_work else 0.05)
@@ -180,7 +181,7 @@ def run_camera_rate(
                     camera.remember(features.timestamp, item[1], features)
                     mailbox.put(features)
                 elif idle_work:
-                    loop.system.prepare_window()
+                    loop.system.idle_work(config.realtime_async_window)
         except BaseException as e:
             mailbox.close(e)
             return

@@ -178,6 +178,7 @@ def run_slam(
             "samples": done.stream_samples,
             "final_steps": system.map_steps_done - done.stream_steps,
             "pose_graph": None if done.backend is None else asdict(done.backend),
+            "live_graph": None if system.live_graph is None else system.live_graph.summary(),
         },
         final_before_finalize=done.before_finalize,
         finalize_s=done.finalize_s,

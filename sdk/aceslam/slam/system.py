@@ -21,6 +21,7 @@ from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.heads import SceneHead, build_head
 from aceslam.reloc.ransac import RelocResult
 from aceslam.slam.backend import BackendResult, PoseGraphBackend
+from aceslam.slam.drift import LiveGraph
 from aceslam.slam.frames import FrameResult, Keyframe
 from aceslam.slam.keyframes import KeyframePolicy
 from aceslam.slam.mapper import Mapper, PollFn, StepsFn, _no_poll
@@ -74,6 +75,9 @@ class AceSlam:
         self.policy = KeyframePolicy(config)
         self.mapper = Mapper(config, self.head, self.tracker, self.timer, rng, generator, self.poses.moves_poses)
         self.backend = PoseGraphBackend(config.backend, config.ransac, config.tracking.match_min_similarity, config.seed)
+        # never on fixed poses (the oracle's ground truth): there is no drift to remove
+        live = config.backend.live and config.backend.enabled and self.poses.moves_poses
+        self.live_graph = LiveGraph(self.backend, config.backend) if live else None
         self.keyframes: list[Keyframe] = []
         self.latest: Keyframe | None = None
         self.previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
@@ -117,10 +121,14 @@ class AceSlam:
         if decision.keyframe:
             self.keyframes.append(frame)
         static_N = None if frame.static_N is None else frame.static_N.detach().cpu().numpy().copy()
+        if self.live_graph is None or not r.success:
+            emitted = pose.copy()
+        else:
+            emitted = self.live_graph.emit(self.keyframes, frame)
         return FrameResult(
             feats.index,
             feats.timestamp,
-            pose.copy(),
+            emitted,
             r.inlier_ratio,
             r.inliers,
             r.success,
@@ -143,13 +151,30 @@ class AceSlam:
         return FrameResult(feats.index, feats.timestamp, pose, 1.0, len(feats), True, True)
 
     def cycle(self, poll: PollFn = _no_poll) -> None:
-        """One optimisation cycle (see :meth:`Mapper.cycle`); ``poll`` runs between its sub-steps."""
-        if self.initialized:
-            self.mapper.cycle(self.keyframes, self.latest, poll)
+        """One optimisation cycle (see :meth:`Mapper.cycle`), then the live graph's share when it
+        is on (:mod:`aceslam.slam.drift`); ``poll`` runs between their sub-steps."""
+        if not self.initialized:
+            return
+        self.mapper.cycle(self.keyframes, self.latest, poll)
+        if self.live_graph is not None:
+            with self.timer.stage("live_graph_edges"):
+                self.live_graph.compute_edges(self.keyframes, self.config.backend.live_edges_per_cycle, poll)
+            with self.timer.stage("live_graph_solve"):
+                self.live_graph.solve_if_due(self.keyframes)
 
     def prepare_window(self) -> bool:
         """Select and relocalize the next window now, from another thread (see :meth:`Mapper.prepare_window`)."""
         return self.mapper.prepare_window(self.keyframes, self.latest)
+
+    def idle_work(self, prepare_window: bool) -> bool:
+        """Work for another thread's idle time (real-time extraction between frames): the next
+        window when ``prepare_window`` and none waits, else one live-graph edge. False: nothing to do."""
+        if prepare_window and self.prepare_window():
+            return True
+        if self.live_graph is None:
+            return False
+        with self.timer.stage("live_graph_edges_idle"):
+            return self.live_graph.compute_edges(self.keyframes, 1) > 0
 
     def correct_poses(self) -> BackendResult | None:
         """Remove drift from the keyframe poses with the pose graph (see :mod:`aceslam.slam.backend`);

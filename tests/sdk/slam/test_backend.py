@@ -1,36 +1,13 @@
 """The keyframe pose graph: edges from real keypoint matches pull drifted poses back to the truth."""
 
 import numpy as np
-import pytest
-import torch
+from drifted import drift
 
-from aceslam.config import BackendConfig, FeatureConfig, RansacConfig
+from aceslam.config import BackendConfig, RansacConfig
 from aceslam.eval.ate import ate_rmse
-from aceslam.features.extractors import build_extractor
-from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.trajectory import Trajectory
 from aceslam.slam.backend import PoseGraphBackend
 from aceslam.slam.frames import Keyframe
-
-
-def _drift(i: int) -> np.ndarray:
-    """A drift that grows with the keyframe index: 1 cm and 0.6° more per keyframe."""
-    a = np.radians(0.6 * i)
-    T = np.eye(4)
-    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
-    T[:3, 3] = [0.01 * i, -0.005 * i, 0.0]
-    return T
-
-
-@pytest.fixture(scope="module")
-def keyframes_and_truth():
-    seq = SyntheticSequence(preset("demo", num_frames=64, width=320, height=240, fx=262.5, fy=262.5, seed=3))
-    extractor = build_extractor(FeatureConfig(scale=1.0), torch.device("cpu"))
-    gt = seq.ground_truth
-    picks = range(0, 64, 4)
-    feats = [extractor.extract(seq.frame(i), seq.intrinsics) for i in picks]
-    truth = [gt.world_from_cam_F44[i] for i in picks]
-    return feats, truth
 
 
 def _keyframes(feats, poses):
@@ -47,7 +24,7 @@ def _ate(feats, truth, keyframes) -> float:
 def test_pose_graph_removes_drift(keyframes_and_truth):
     feats, truth = keyframes_and_truth
     # the first keyframe defines the world; the others drift more and more, as tracking does
-    keyframes = _keyframes(feats, [truth[0]] + [t @ _drift(i) for i, t in enumerate(truth) if i > 0])
+    keyframes = _keyframes(feats, [truth[0]] + [t @ drift(i) for i, t in enumerate(truth) if i > 0])
     before = _ate(feats, truth, keyframes)
     result = PoseGraphBackend(BackendConfig(), RansacConfig(), min_similarity=0.8, seed=0).optimize(keyframes)
     after = _ate(feats, truth, keyframes)
