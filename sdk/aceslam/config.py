@@ -231,10 +231,8 @@ class BackendConfig:
     inlier_threshold_m: float = 0.03  # RANSAC residual of an edge's matches, metres
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
     sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees
-    live: bool = (
-        False  # also solve a graph while the stream runs and correct the online poses by it (docs/design.md#backend.live)
-    )
-    live_interval_s: float = 0.3  # live graph: its nodes are keyframes at least this far apart in time, s
+    live: bool = False  # correct the online poses by a graph solved while the stream runs (on in offline presets)
+    live_interval_s: float = 0.0  # live graph: its nodes are keyframes at least this far apart in time, s (0 = every keyframe)
     live_sequential: int = 3  # live graph: edges from each node to this many previous nodes
     live_loop_candidates: int = 6  # live graph: older nodes near a node's pose tried as loop edges
     live_edges_per_cycle: int = 4  # live graph: edges computed per mapping cycle at most (a constant cost per cycle)

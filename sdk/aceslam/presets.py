@@ -16,12 +16,16 @@ import torch
 from aceslam.config import Mode, SlamConfig
 from aceslam.errors import ConfigError
 
+#: offline runs correct their online poses with the live pose graph; real time does not: its edges
+#: cost map steps there (docs/design.md#backend.live)
+OFFLINE_BACKEND = {"live": True}
+
 
 def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
     """The CPU default. In real time, a cheaper head and relocalization buy map steps; offline,
     where steps are not scarce, the default (grid 16) head is kept (docs/design.md#presets)."""
     if mode == "offline":
-        return SlamConfig(preset="cpu-fast", mode="offline")
+        return SlamConfig(preset="cpu-fast", mode="offline").with_overrides(backend=OFFLINE_BACKEND)
     return SlamConfig(preset="cpu-fast").with_overrides(
         head={"grid": 8},  # half the map step and relocalization cost: twice the steps
         ransac={"prior_accept_ratio": 0.3},
@@ -33,6 +37,7 @@ def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
 def gpu(mode: Mode = "realtime") -> SlamConfig:
     """CUDA: full-resolution features, larger batches and windows (not measured on a GPU yet)."""
     return SlamConfig(preset="gpu", device="cuda", mode=mode).with_overrides(
+        backend=OFFLINE_BACKEND if mode == "offline" else {},
         features={"scale": 1.0, "num_threads": 1},
         head={"hidden": 256},
         ransac={"hypotheses": 256, "max_points": 4096},
@@ -43,6 +48,7 @@ def gpu(mode: Mode = "realtime") -> SlamConfig:
 def accurate(mode: Mode = "offline") -> SlamConfig:
     """Offline quality: full-resolution features, more cycles per frame."""
     return SlamConfig(preset="accurate", mode=mode).with_overrides(
+        backend=OFFLINE_BACKEND if mode == "offline" else {},
         features={"scale": 1.0},
         mapping={"offline_cycles_per_frame": 4},
     )

@@ -7,6 +7,7 @@ from drifted import drift
 
 from aceslam.config import BackendConfig, RansacConfig, SlamConfig
 from aceslam.errors import ConfigError
+from aceslam.presets import PRESETS, preset_config
 from aceslam.slam.backend import PoseGraphBackend
 from aceslam.slam.drift import LiveGraph
 from aceslam.slam.frames import Keyframe
@@ -71,8 +72,11 @@ def test_nodes_are_spaced_in_time(keyframes_and_truth):
     assert len(stamps) < len(keyframes) and np.diff(stamps).min() >= 0.3
 
 
-def test_live_graph_only_when_asked_and_never_on_fixed_poses():
-    assert AceSlam(SlamConfig(), 64, device="cpu").live_graph is None  # off by default
+def test_live_graph_in_offline_presets_only_and_never_on_fixed_poses():
+    assert AceSlam(SlamConfig(), 64, device="cpu").live_graph is None  # off unless asked
+    for name in PRESETS:  # on offline, off in real time (its edges cost map steps there)
+        assert preset_config(name, mode="offline").backend.live
+        assert not preset_config(name, mode="realtime").backend.live
 
     class Fixed:
         moves_poses = False

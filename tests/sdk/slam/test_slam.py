@@ -49,10 +49,27 @@ def test_offline_slam_tracks_a_synthetic_sequence():
 
 def test_offline_mode_is_deterministic_for_a_seed():
     seq = SyntheticSequence(preset("demo", num_frames=12, width=320, height=240, fx=262.5, fy=262.5))
-    cfg = _offline(seed=3, mapping={"bootstrap_steps": 10}, finalize={"steps": 48})
+    # with the live graph, as the offline presets run (its RANSAC is seeded too)
+    cfg = _offline(seed=3, mapping={"bootstrap_steps": 10}, finalize={"steps": 48}, backend={"live": True})
     a = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
     b = run_slam(seq, cfg).online_trajectory.world_from_cam_F44
     assert np.array_equal(a, b)
+
+
+def test_the_live_graph_removes_drift_from_the_online_poses():
+    """The offline presets' live pose graph (docs/design.md#backend.live): the same stream's emitted
+    poses with and without it, against ground truth; the map's own poses are not its business."""
+    seq = SyntheticSequence(preset("demo", num_frames=40, width=320, height=240, fx=262.5, fy=262.5))
+    online = {}
+    for live in (False, True):  # one cycle per frame and a token refit: the online poses are the point
+        cfg = _offline(mapping={"offline_cycles_per_frame": 1}, finalize={"steps": 16}, backend={"live": live})
+        run = run_slam(seq, cfg)
+        online[live] = ate_rmse(seq.ground_truth, run.online_trajectory).rmse_m
+        assert len(run.online_trajectory.timestamps_F) == len(seq)
+    graph = run.extra["live_graph"]
+    assert graph["solves"] > 0 and graph["loop_edges"] > 0, graph
+    # 40 frames, seed 0: 1.55 -> 0.66 cm, 28 loop edges, 7 solves (measured 2026-12-22)
+    assert online[True] < 0.8 * online[False], online
 
 
 def test_moving_content_is_masked_out_of_the_map():
