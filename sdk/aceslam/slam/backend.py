@@ -139,10 +139,6 @@ class PoseGraphBackend:
             self._edges[(i, j)] = self.edge(keyframes, i, j)
         return self._edges[(i, j)]
 
-    def known_edges(self, below: int) -> list[Edge]:
-        """The edges computed so far between keyframes ``0..below-1``."""
-        return [e for (_, j), e in list(self._edges.items()) if e is not None and j < below]
-
     def optimize(self, keyframes: list[Keyframe]) -> BackendResult | None:
         """Correct ``keyframes``' poses in place (the first stays); None when there is no graph to solve."""
         if len(keyframes) < 3:
