@@ -29,6 +29,9 @@ DEVICES: tuple[str, ...] = get_args(Device)
 # Refinement iterations when relocalizing a query against a finished map (tracking keeps
 # RansacConfig.refine_iterations): docs/design.md#query_refine_iterations
 QUERY_REFINE_ITERATIONS = 5
+# Ray-weighted refinement steps against a finished map (the keyframes' final relocalization,
+# queries); tracking keeps RansacConfig.ray_iterations: docs/design.md#query_ray_iterations
+QUERY_RAY_ITERATIONS = 0
 
 
 def _choice(value: str, choices: tuple[str, ...], what: str) -> None:

@@ -138,6 +138,7 @@ class Localizer:
             hypotheses=settings.ransac_hypotheses,
             inlier_threshold_m=settings.ransac_threshold_m,
             refine_iterations=settings.ransac_refine_iterations,
+            ray_iterations=settings.ransac_ray_iterations,
             max_points=settings.ransac_max_points,
             min_inliers=settings.min_inliers,
             min_inlier_ratio=settings.min_inlier_ratio,

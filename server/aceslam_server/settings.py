@@ -14,7 +14,7 @@ from typing import Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from aceslam.config import QUERY_REFINE_ITERATIONS
+from aceslam.config import QUERY_RAY_ITERATIONS, QUERY_REFINE_ITERATIONS
 
 from . import AceSlamServerError
 
@@ -43,13 +43,14 @@ class Settings(BaseSettings):
     max_features: int = Field(default=16384, ge=1, le=16384)
     compute_workers: int = Field(default=2, ge=1, le=64, description="localize jobs run at once (threads)")
     torch_threads: int | None = Field(default=None, ge=1, description="torch intra-op threads (serve only)")
-    # RANSAC: the SDK's query defaults (RansacConfig, QUERY_REFINE_ITERATIONS); a fixed seed
+    # RANSAC: the SDK's query defaults (RansacConfig, QUERY_REFINE_ITERATIONS, QUERY_RAY_ITERATIONS); a fixed seed
     # makes a query's answer reproducible
     ransac_seed: int = 0
     ransac_hypotheses: int = Field(default=64, ge=1, le=4096)
     ransac_max_points: int = Field(default=1024, ge=3, le=16384)
     ransac_threshold_m: float = Field(default=0.10, gt=0.0)
     ransac_refine_iterations: int = Field(default=QUERY_REFINE_ITERATIONS, ge=1, le=100)
+    ransac_ray_iterations: int = Field(default=QUERY_RAY_ITERATIONS, ge=0, le=20)
     min_inliers: int = Field(default=12, ge=3)
     min_inlier_ratio: float = Field(default=0.10, ge=0.0, le=1.0)
     # RGB-only queries: OpenCV solvePnPRansac

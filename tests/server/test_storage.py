@@ -94,6 +94,7 @@ def test_cli_keys_and_trust(tmp_path, signer):
     "name, value",
     [
         ("ACESLAM_RANSAC_REFINE_ITERATIONS", "0"),
+        ("ACESLAM_RANSAC_RAY_ITERATIONS", "-1"),
         ("ACESLAM_RANSAC_THRESHOLD_M", "abc"),
         ("ACESLAM_SESSION_FINAL_STEPS", "-1"),
         ("ACESLAM_RAY_DIRECT_INGRESS_PORT", "80"),

@@ -18,7 +18,7 @@ from aceslam.artifact.keys import default_user_key, load_private_key, load_trust
 from aceslam.artifact.model import MapArtifact, build_artifact
 from aceslam.artifact.read import check_extractor, load_map_file
 from aceslam.artifact.write import save_map
-from aceslam.config import QUERY_REFINE_ITERATIONS, FeatureConfig, FeatureKind, RansacConfig
+from aceslam.config import QUERY_RAY_ITERATIONS, QUERY_REFINE_ITERATIONS, FeatureConfig, FeatureKind, RansacConfig
 from aceslam.device import resolve_device
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.io.camera import Intrinsics, RGBDFrame
@@ -74,7 +74,7 @@ class SceneMap:
         kind = _EXTRACTOR_KIND.get(artifact.extractor.id, "xfeat")
         scale = float(artifact.training_stats.get("feature_scale", 0.5))
         self.feature_config = feature_config or FeatureConfig(kind=kind, scale=scale)
-        self.ransac = ransac or RansacConfig(refine_iterations=QUERY_REFINE_ITERATIONS)
+        self.ransac = ransac or RansacConfig(refine_iterations=QUERY_REFINE_ITERATIONS, ray_iterations=QUERY_RAY_ITERATIONS)
         self.generator = torch.Generator().manual_seed(seed)
         self._extractor: Extractor | None = None
 

@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from aceslam.config import SlamConfig
+from aceslam.config import QUERY_RAY_ITERATIONS, SlamConfig
 from aceslam.features.extractors import FrameFeatures
 from aceslam.reloc.heads import SceneHead, build_head
 from aceslam.reloc.ransac import RelocResult
@@ -71,6 +71,9 @@ class AceSlam:
         rng = np.random.default_rng(config.seed)
         generator = torch.Generator(device="cpu").manual_seed(config.seed)
         self.tracker = Tracker(config, self.head, generator)
+        # the keyframes against the final map: a query's refinement (same random stream)
+        final_config = config.with_overrides(ransac={"ray_iterations": QUERY_RAY_ITERATIONS})
+        self.final_tracker = Tracker(final_config, self.head, generator)
         self.moving = MovingContent(config, self.head, self.tracker, self.timer)
         self.policy = KeyframePolicy(config)
         self.mapper = Mapper(config, self.head, self.tracker, self.timer, rng, generator, self.poses.moves_poses)
@@ -193,7 +196,8 @@ class AceSlam:
 
     def final_keyframe_results(self) -> list[tuple[Keyframe, RelocResult]]:
         """Every keyframe relocalized against the final map (the paper's evaluated trajectory)."""
-        return [(kf, self.tracker.relocalize(kf.features, kf.world_from_cam, frame=kf, matches=False)) for kf in self.keyframes]
+        relocalize = self.final_tracker.relocalize
+        return [(kf, relocalize(kf.features, kf.world_from_cam, frame=kf, matches=False)) for kf in self.keyframes]
 
     def inlier_points(self, kf: Keyframe, world_from_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points ``(M, 3)`` the map predicts for a keyframe's static inlier features, and their colours ``(M, 3)`` uint8."""

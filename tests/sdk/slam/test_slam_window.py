@@ -190,6 +190,21 @@ def test_negative_ray_iterations_are_a_config_error():
         SlamConfig().with_overrides(ransac={"ray_iterations": -1})
 
 
+def test_keyframes_against_the_final_map_refine_as_queries_while_tracking_keeps_ray_steps():
+    """docs/design.md#query_ray_iterations: plain Kabsch against a finished map, ray-weighted
+    steps in tracking; both on the same map and the same random stream."""
+    from aceslam.artifact.maps import SceneMap
+    from aceslam.artifact.model import build_artifact
+    from aceslam.config import QUERY_RAY_ITERATIONS
+
+    system = AceSlam(SlamConfig(), 8, torch.device("cpu"))
+    assert system.tracker.config.ransac.ray_iterations == SlamConfig().ransac.ray_iterations > 0
+    assert system.final_tracker.config.ransac.ray_iterations == QUERY_RAY_ITERATIONS == 0
+    assert system.final_tracker.head is system.head and system.final_tracker.generator is system.tracker.generator
+    art = build_artifact(system.head, "xfeat-dense", "0" * 64, 8, {"feature_scale": 0.5})
+    assert SceneMap(art, torch.device("cpu")).ransac.ray_iterations == QUERY_RAY_ITERATIONS
+
+
 def test_masked_features_the_map_explains_are_static_again():
     """A feature flagged as moving whose map prediction lies within τ of its observed world
     point (at the frame's pose) is static after all; the others stay masked."""
