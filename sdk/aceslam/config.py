@@ -95,6 +95,7 @@ class RansacConfig:
     min_inlier_ratio: float = 0.10  # lower λ: success=False
     prior_accept_ratio: float = 0.0  # a prior refined alone is kept when its λ reaches this (0 = always run the hypotheses)
     refine_threshold_m: float = 0.05  # inlier threshold of the refinement with tracking matches, metres (0 = τ)
+    map_refine_threshold_m: float = 0.0  # inlier threshold of the refinement on the map's points alone, metres (0 = τ)
     ray_iterations: int = 3  # Gauss–Newton steps weighing residuals along the viewing ray (0 = plain Kabsch)
     ray_noise_inflation: float = 30.0  # times the fitted depth-noise term counts in those steps (1 = as fitted)
 
@@ -104,6 +105,7 @@ class RansacConfig:
             or self.inlier_threshold_m <= 0
             or self.max_points < 3
             or self.refine_threshold_m < 0
+            or self.map_refine_threshold_m < 0
             or self.refine_iterations < 0
             or self.ray_iterations < 0
             or not self.ray_noise_inflation > 0
@@ -211,12 +213,15 @@ class FinalizeConfig:
     steps: int = 4000  # map steps over all keyframes at their poses (0 = no finalize)
     lr_ratio: float = 0.1  # the learning rate decays linearly to this share of its value
     batch_size: int = 0  # features per finalize step (0 = mapping.batch_size)
+    refine_threshold_m: float = 0.05  # the keyframes relocalized against the final map refine on points this close, m (0 = τ)
 
     def __post_init__(self) -> None:
         if self.steps < 0 or not 0.0 < self.lr_ratio <= 1.0:
             raise ConfigError(f"finalize steps must be >= 0 and lr_ratio in (0, 1], got {self.steps}, {self.lr_ratio}")
         if self.batch_size < 0:
             raise ConfigError(f"finalize.batch_size must be >= 0, got {self.batch_size}")
+        if self.refine_threshold_m < 0:
+            raise ConfigError(f"finalize.refine_threshold_m must be >= 0, got {self.refine_threshold_m}")
 
 
 @dataclass(frozen=True)

@@ -109,10 +109,11 @@ def _refined(
     and the inlier ratio over all correspondences. The first ``n_map`` points are the map's: λ
     and the inlier count are theirs."""
     thr2 = config.inlier_threshold_m**2
-    # with extra (precise) correspondences the refinement takes tighter inliers than τ, so
-    # near-misses (moving content) bias the pose less; the map's alone are too coarse for that
-    tight = config.refine_threshold_m > 0 and int(cam_N3.shape[0]) > n_map
-    refine2 = config.refine_threshold_m**2 if tight else thr2
+    # tighter inliers than τ in the refinement, so near-misses bias the pose less: with extra
+    # (precise) correspondences moving content's, on the map's alone its coarsest predictions
+    # (docs/design.md#ransac.map_refine_threshold_m)
+    refine_m = config.refine_threshold_m if int(cam_N3.shape[0]) > n_map else config.map_refine_threshold_m
+    refine2 = refine_m**2 if refine_m > 0 else thr2
     for _ in range(config.refine_iterations):
         if int(mask.sum()) < 3:
             break

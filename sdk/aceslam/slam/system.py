@@ -71,8 +71,10 @@ class AceSlam:
         rng = np.random.default_rng(config.seed)
         generator = torch.Generator(device="cpu").manual_seed(config.seed)
         self.tracker = Tracker(config, self.head, generator)
-        # the keyframes against the final map: a query's refinement (same random stream)
-        final_config = config.with_overrides(ransac={"ray_iterations": QUERY_RAY_ITERATIONS})
+        # the keyframes against the final map: a query's refinement, on the map's closest points
+        # (same random stream; docs/design.md#finalize.refine_threshold_m)
+        final_ransac = {"ray_iterations": QUERY_RAY_ITERATIONS, "map_refine_threshold_m": config.finalize.refine_threshold_m}
+        final_config = config.with_overrides(ransac=final_ransac)
         self.final_tracker = Tracker(final_config, self.head, generator)
         self.moving = MovingContent(config, self.head, self.tracker, self.timer)
         self.policy = KeyframePolicy(config)

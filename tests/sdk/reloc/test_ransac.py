@@ -96,6 +96,23 @@ def test_tight_refinement_ignores_near_misses_of_moving_content():
     assert errs[0.0] > 0.01 and errs[0.03] < 0.003
 
 
+def test_tight_map_refinement_leans_on_the_maps_precise_points_and_lambda_stays_at_tau():
+    cam, world, T = _scene(13, n=1000, outlier_frac=0.2, noise=0.003)
+    world[200:400] += torch.tensor([0.0, 0.05, 0.03])  # coarse predictions: biased inside τ = 10 cm
+    errs, ratios = {}, {}
+    for refine in (0.0, 0.02):
+        cfg = RansacConfig(map_refine_threshold_m=refine, refine_iterations=5)
+        r = ransac_pose(cam, world, cfg, torch.Generator().manual_seed(0))
+        errs[refine] = np.linalg.norm((invert_pose(T) @ r.world_from_cam)[:3, 3])
+        ratios[refine] = r.inlier_ratio
+    assert errs[0.0] > 0.01 and errs[0.02] < 0.002, errs
+    assert abs(ratios[0.02] - 0.8) < 0.02  # λ counts every inlier at τ, the coarse ones too
+    cam_x, world_x, _ = _scene(13, n=100, outlier_frac=0.0, noise=0.003)
+    with_matches = RansacConfig(map_refine_threshold_m=0.02, refine_threshold_m=0.0)
+    r = ransac_pose(cam, world, with_matches, torch.Generator().manual_seed(0), None, cam_x, world_x)
+    assert np.linalg.norm((invert_pose(T) @ r.world_from_cam)[:3, 3]) > 0.01  # with matches: refine_threshold_m (τ)
+
+
 def test_negative_refine_iterations_is_a_config_error():
     import pytest
 

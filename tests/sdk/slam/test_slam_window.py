@@ -201,8 +201,12 @@ def test_keyframes_against_the_final_map_refine_as_queries_while_tracking_keeps_
     assert system.tracker.config.ransac.ray_iterations == SlamConfig().ransac.ray_iterations > 0
     assert system.final_tracker.config.ransac.ray_iterations == QUERY_RAY_ITERATIONS == 0
     assert system.final_tracker.head is system.head and system.final_tracker.generator is system.tracker.generator
+    # and its refinement on the map's closest points (docs/design.md#finalize.refine_threshold_m)
+    assert system.final_tracker.config.ransac.map_refine_threshold_m == SlamConfig().finalize.refine_threshold_m > 0
+    assert system.tracker.config.ransac.map_refine_threshold_m == 0
     art = build_artifact(system.head, "xfeat-dense", "0" * 64, 8, {"feature_scale": 0.5})
-    assert SceneMap(art, torch.device("cpu")).ransac.ray_iterations == QUERY_RAY_ITERATIONS
+    query = SceneMap(art, torch.device("cpu")).ransac
+    assert query.ray_iterations == QUERY_RAY_ITERATIONS and query.map_refine_threshold_m == 0
 
 
 def test_masked_features_the_map_explains_are_static_again():
