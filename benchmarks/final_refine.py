@@ -67,7 +67,7 @@ def main() -> None:
             query_default = scene_map.ransac
             for thr in args.thresholds:
                 final_cfg = cfg.with_overrides(ransac={"ray_iterations": 0, "map_refine_threshold_m": thr})
-                tracker = Tracker(final_cfg, system.head, torch.Generator().manual_seed(seed))
+                tracker = Tracker(final_cfg, system.head, torch.Generator().manual_seed(seed + 11))
                 final = [
                     (kf, tracker.relocalize(kf.features, kf.world_from_cam, frame=kf, matches=False)) for kf in system.keyframes
                 ]
