@@ -82,7 +82,6 @@ def main() -> None:
                         f" | {100 * s['median_trans_err_m']:.2f} / {s['median_rot_err_deg']:.2f} | {s['wrong_returned']}",
                         flush=True,
                     )
-            scene_map.ransac = query_default
 
 
 if __name__ == "__main__":

@@ -183,11 +183,15 @@ def test_tracking_prior_predicts_at_constant_velocity_first_then_the_last_pose()
     assert _priors(off, 0.5).shape == (1, 4, 4)
 
 
-def test_negative_ray_iterations_are_a_config_error():
+@pytest.mark.parametrize(
+    "section, field",
+    [("ransac", "ray_iterations"), ("ransac", "map_refine_threshold_m"), ("finalize", "refine_threshold_m")],
+)
+def test_negative_refinement_settings_are_a_config_error(section, field):
     from aceslam.errors import ConfigError
 
-    with pytest.raises(ConfigError):
-        SlamConfig().with_overrides(ransac={"ray_iterations": -1})
+    with pytest.raises(ConfigError, match=field):
+        SlamConfig().with_overrides(**{section: {field: -1}})
 
 
 def test_keyframes_against_the_final_map_refine_as_queries_while_tracking_keeps_ray_steps():
