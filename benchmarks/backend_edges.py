@@ -36,6 +36,9 @@ WRONG_M, WRONG_DEG = 0.05, 3.0
 
 VARIANTS: dict[str, dict] = {
     "default": {},
+    "kabsch": {"edge_refine_iterations": 0},  # edges as the 3D–3D RANSAC fits them (before 2026-12-23)
+    "pixels-only": {"edge_depth_baseline_m": 0.0},
+    "depth-heavy": {"edge_depth_baseline_m": 1.0},
     "strict": {"min_inliers": 80, "min_inlier_ratio": 0.5},
     "wide": {"loop_max_distance_m": 1.2, "loop_candidates": 10},
 }

@@ -237,6 +237,9 @@ class BackendConfig:
     min_inliers: int = 40  # an edge needs this many 3D–3D tracking-keypoint inliers
     min_inlier_ratio: float = 0.3  # and this share of its matches
     inlier_threshold_m: float = 0.03  # RANSAC residual of an edge's matches, metres
+    edge_refine_iterations: int = 10  # Gauss–Newton steps on an edge's inliers' reprojection error, both ways (0 = the 3D–3D fit)
+    edge_depth_baseline_m: float = 0.3  # that refinement's inverse-depth term, as a stereo baseline, metres (0 = none)
+    edge_exact_depth_per_m: float = 0.001  # views whose inverse depths agree this well (robust sigma, 1/m) keep the 3D–3D fit
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
     sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees
     live: bool = False  # correct the online poses by a graph solved while the stream runs (on in offline presets)
@@ -256,6 +259,11 @@ class BackendConfig:
             raise ConfigError(f"backend distances and thresholds must be > 0: {self}")
         if self.sigma_trans_m <= 0 or self.sigma_rot_deg <= 0:
             raise ConfigError(f"backend noise must be > 0: {self}")
+        if min(self.edge_refine_iterations, self.edge_depth_baseline_m, self.edge_exact_depth_per_m) < 0:
+            raise ConfigError(
+                "edge_refine_iterations, edge_depth_baseline_m and edge_exact_depth_per_m must be >= 0, got "
+                f"{self.edge_refine_iterations}, {self.edge_depth_baseline_m}, {self.edge_exact_depth_per_m}"
+            )
 
 
 @dataclass(frozen=True)

@@ -197,3 +197,85 @@ def ray_weighted_refine(
     out = torch.eye(4, dtype=torch.float64, device=p.device)
     out[:3, :3], out[:3, 3] = R, t
     return out.to(dt)
+
+
+def _skew_np(v_N3: np.ndarray) -> np.ndarray:
+    z = np.zeros(len(v_N3))
+    x, y, w = v_N3[:, 0], v_N3[:, 1], v_N3[:, 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+
+
+def _projection_rows(X_N3: np.ndarray, dX_N36: np.ndarray, seen_N3: np.ndarray, baseline_m: float):
+    """Residuals and Jacobians of points ``X`` (camera frame, d/dξ ``dX``) against the camera's
+    own points ``seen``: normalized image offset (2 per point) and, for ``baseline_m`` > 0, the
+    inverse-depth offset times ``baseline_m`` (1 per point)."""
+    z = X_N3[:, 2]
+    J = np.zeros((len(X_N3), 3, 3))
+    J[:, 0, 0] = J[:, 1, 1] = 1 / z
+    J[:, 0, 2] = -X_N3[:, 0] / z**2
+    J[:, 1, 2] = -X_N3[:, 1] / z**2
+    J[:, 2, 2] = -baseline_m / z**2
+    r = np.concatenate(
+        [X_N3[:, :2] / z[:, None] - seen_N3[:, :2] / seen_N3[:, 2:3], (baseline_m / z - baseline_m / seen_N3[:, 2])[:, None]], 1
+    )
+    rows = 3 if baseline_m > 0 else 2
+    return r[:, :rows].reshape(-1), (J[:, :rows] @ dX_N36).reshape(-1, 6)
+
+
+def reprojection_refine(
+    b_from_a_44: np.ndarray,
+    a_N3: np.ndarray,
+    b_N3: np.ndarray,
+    depth_baseline_m: float,
+    iterations: int,
+    huber: float = 0.004,
+) -> np.ndarray:
+    """Gauss–Newton (Huber IRLS) on the reprojection error of matched camera points of two RGB-D
+    frames, both ways: ``a``'s points (its camera frame, metres, ``(N, 3)``) projected into ``b``
+    against ``b``'s own rays, and ``b``'s into ``a``; normalized image units (pixels / focal), so a
+    far point's depth noise does not outweigh its pixel. ``depth_baseline_m`` > 0 adds each side's
+    inverse-depth error times it, as a stereo camera of that baseline would (0 = depth only
+    through the points being projected). ``huber``: the kernel's width, normalized units.
+
+    Returns the refined ``b_from_a`` (4, 4) float64; the input when the system is degenerate.
+    """
+    T = np.asarray(b_from_a_44, np.float64).copy()
+    a, b = np.asarray(a_N3, np.float64), np.asarray(b_N3, np.float64)
+    eye = np.broadcast_to(np.eye(3), (len(a), 3, 3))
+    for _ in range(iterations):
+        R, t = T[:3, :3], T[:3, 3]
+        # update T <- (exp(w), tau) T: a's points X = R a + t move by -[X]x w + tau; b's points
+        # seen from a, Y = R^T (b - t), by R^T ([b]x w - tau)
+        X = a @ R.T + t
+        Y = (b - t) @ R
+        ok = (X[:, 2] > 1e-3) & (Y[:, 2] > 1e-3)
+        if ok.sum() < 3:
+            break
+        r_x, J_x = _projection_rows(X[ok], np.concatenate([-_skew_np(X[ok]), eye[ok]], 2), b[ok], depth_baseline_m)
+        dY = R.T[None] @ np.concatenate([_skew_np(b[ok]), -eye[ok]], 2)
+        r_y, J_y = _projection_rows(Y[ok], dY, a[ok], depth_baseline_m)
+        r, J = np.concatenate([r_x, r_y]), np.concatenate([J_x, J_y])
+        w = huber / np.maximum(np.abs(r), huber)
+        H = J.T @ (J * w[:, None])
+        try:
+            delta = -np.linalg.solve(H, J.T @ (w * r))
+        except np.linalg.LinAlgError:  # singular: too few or collinear points
+            break
+        if not np.isfinite(delta).all():
+            break
+        Q = _so3_exp_torch(torch.from_numpy(delta[:3])).numpy()
+        T[:3, :3], T[:3, 3] = Q @ R, Q @ t + delta[3:]
+        if np.linalg.norm(delta) < 1e-10:
+            break
+    return T
+
+
+def inverse_depth_spread(b_from_a_44: np.ndarray, a_N3: np.ndarray, b_N3: np.ndarray) -> float:
+    """How well two RGB-D views' depths agree under ``b_from_a``: 1.4826 × the median absolute
+    difference (a robust sigma, 1/m) between each point's inverse depth carried into the other
+    camera and the inverse depth that camera measured there, both ways; points ``(N, 3)`` metres."""
+    R, t = b_from_a_44[:3, :3], b_from_a_44[:3, 3]
+    X = a_N3 @ R.T + t
+    Y = (b_N3 - t) @ R
+    diff = np.concatenate([1 / X[:, 2] - 1 / b_N3[:, 2], 1 / Y[:, 2] - 1 / a_N3[:, 2]])
+    return float(1.4826 * np.median(np.abs(diff[np.isfinite(diff)])))

@@ -9,6 +9,7 @@ from aceslam.geometry import (
     matrix_to_quat_xyzw,
     quat_xyzw_to_matrix,
     ray_weighted_refine,
+    reprojection_refine,
     rotation_exp,
     rotation_log,
     umeyama,
@@ -111,3 +112,32 @@ def test_ray_weighted_refine_beats_kabsch_under_depth_noise():
         err_r = np.linalg.norm(refined.numpy()[:3, 3] - T[:3, 3])
         worse.append(err_r / err_k)
     assert max(worse) < 1.0 and np.median(worse) < 0.5, worse
+
+
+def test_reprojection_refine_is_exact_on_noiseless_points():
+    rng = np.random.default_rng(2)
+    a, _, T = _far_scene(rng)
+    b = a @ T[:3, :3].T + T[:3, 3]  # the same points in camera b (b_from_a = T)
+    start = T @ make_pose(rotation_exp(np.array([0.02, 0.01, -0.02])), np.array([0.04, 0.03, -0.05]))
+    for baseline in (0.0, 0.3):
+        assert np.abs(reprojection_refine(start, a, b, baseline, 10) - T).max() < 1e-9
+
+
+def test_reprojection_refine_beats_kabsch_when_both_depths_are_noisy():
+    """Two RGB-D views of points 3-5 m away, each side's depth off by 4 cm (sigma) along its rays and
+    its pixels by ~0.5 px: the edge refined on the reprojection error is closer to the truth than
+    the 3D-3D Kabsch fit it starts from: in most of 20 trials, and by half over them all."""
+    rng = np.random.default_rng(3)
+    err_kabsch, err_refined = [], []
+    for _ in range(20):
+        a, dirs_a, T = _far_scene(rng)
+        b = a @ T[:3, :3].T + T[:3, 3]
+        dirs_b = b / np.linalg.norm(b, axis=1, keepdims=True)
+        noisy_a = a + dirs_a * rng.normal(0, 0.04, (len(a), 1)) + rng.normal(0, 0.004, a.shape) * [1, 1, 0]
+        noisy_b = b + dirs_b * rng.normal(0, 0.04, (len(b), 1)) + rng.normal(0, 0.004, b.shape) * [1, 1, 0]
+        kabsch = kabsch_batched(torch.tensor(noisy_a)[None], torch.tensor(noisy_b)[None])[0].numpy()
+        refined = reprojection_refine(kabsch, noisy_a, noisy_b, 0.3, 10)
+        err_kabsch.append(np.linalg.norm(kabsch[:3, 3] - T[:3, 3]))
+        err_refined.append(np.linalg.norm(refined[:3, 3] - T[:3, 3]))
+    k, r = np.array(err_kabsch), np.array(err_refined)
+    assert (r < k).sum() >= 16 and r.mean() < 0.5 * k.mean(), (k, r)

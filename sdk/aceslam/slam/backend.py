@@ -5,7 +5,7 @@ the drifted poses and relocalizes new views against them. The keyframes of a roo
 places again and again: 3D–3D matches of their tracking keypoints (depth on both sides) give
 relative poses between keyframes far apart in time, which tracking never compared. This module
 builds those edges (sequential ones to the previous keyframes, loop ones to older keyframes whose
-pose is near), solves the pose graph with GTSAM (Levenberg–Marquardt, a Huber kernel on each edge
+pose is near; each RANSAC fit refined on its inliers' reprojection error), solves the pose graph with GTSAM (Levenberg–Marquardt, a Huber kernel on each edge
 so a wrong edge cannot pull the graph), the first keyframe fixed, and moves the keyframes to the
 solution. :meth:`~aceslam.slam.mapper.Mapper.finalize` then refits the map on the corrected poses.
 
@@ -28,6 +28,7 @@ import torch
 
 from aceslam.config import BackendConfig, RansacConfig
 from aceslam.features.matching import mutual_matches
+from aceslam.geometry import inverse_depth_spread, reprojection_refine
 from aceslam.reloc.ransac import ransac_pose
 from aceslam.slam.frames import Keyframe
 
@@ -103,8 +104,24 @@ class PoseGraphBackend:
         if len(in_j) < self.config.min_inliers:
             return None
         # j's points mapped into i's camera: the "world" of this RANSAC is keyframe i's camera
-        r = ransac_pose(kp_j[1][in_j], kp_i[1][in_i], self.ransac, self.generator)
-        return (r.world_from_cam, r.inliers) if r.success else None
+        pts_j, pts_i = kp_j[1][in_j], kp_i[1][in_i]
+        r = ransac_pose(pts_j, pts_i, self.ransac, self.generator)
+        if not r.success:
+            return None
+        return self._reprojection_refined(r.world_from_cam, pts_j, pts_i), r.inliers
+
+    def _reprojection_refined(self, i_from_j: np.ndarray, pts_j: torch.Tensor, pts_i: torch.Tensor) -> np.ndarray:
+        """``i_from_j`` refined on the reprojection error of its 3D inliers (docs/design.md#backend.edge_refine_iterations):
+        a sensor's pixel is more trustworthy than the depth behind it, most of all at a distance;
+        where the two views' depths agree as no sensor's do (rendered depth), the 3D–3D fit stays."""
+        cfg = self.config
+        if cfg.edge_refine_iterations == 0:
+            return i_from_j
+        pj, pi = pts_j.double().cpu().numpy(), pts_i.double().cpu().numpy()
+        inlier = np.linalg.norm(pj @ i_from_j[:3, :3].T + i_from_j[:3, 3] - pi, axis=1) < cfg.inlier_threshold_m
+        pj, pi = pj[inlier], pi[inlier]
+        refined = reprojection_refine(i_from_j, pj, pi, cfg.edge_depth_baseline_m, cfg.edge_refine_iterations)
+        return i_from_j if inverse_depth_spread(refined, pj, pi) < cfg.edge_exact_depth_per_m else refined
 
     def candidates(self, keyframes: list[Keyframe]) -> list[tuple[int, int, bool]]:
         """Pairs ``(i, j, is_loop)``: each keyframe with its previous ``sequential`` keyframes, and

@@ -1,6 +1,9 @@
 """The keyframe pose graph: edges from real keypoint matches pull drifted poses back to the truth."""
 
+from dataclasses import replace
+
 import numpy as np
+import torch
 from drifted import drift
 
 from aceslam.config import BackendConfig, RansacConfig
@@ -41,3 +44,54 @@ def test_without_loop_edges_the_poses_stay(keyframes_and_truth):
         PoseGraphBackend(BackendConfig(loop_candidates=0), RansacConfig(), min_similarity=0.8, seed=0).optimize(keyframes) is None
     )
     assert all(np.array_equal(a, k.world_from_cam) for a, k in zip(before, keyframes))
+
+
+def _sensor_depth(feats, radial_bias: float, sigma_inv_depth_per_m: float, seed: int = 0):
+    """The features with their tracking keypoints' depths perturbed as a sensor's are: a bias that
+    grows towards the image corners (depth × (1 + ``radial_bias`` · r²), r the normalized image
+    radius; the same in every frame, so it does not average out) and inverse-depth noise of
+    ``sigma_inv_depth_per_m`` (σ); each point moved along its ray."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in feats:
+        p = f.track_points_K3.double().numpy()
+        r2 = (p[:, 0] ** 2 + p[:, 1] ** 2) / p[:, 2] ** 2
+        inv = 1 / (p[:, 2] * (1 + radial_bias * r2)) + rng.normal(0, sigma_inv_depth_per_m, len(p))
+        scale = (1 / np.clip(inv, 0.05, None)) / p[:, 2]
+        out.append(replace(f, track_points_K3=torch.from_numpy(p * scale[:, None]).float()))
+    return out
+
+
+def _edge_errors_m(backend, keyframes, truth) -> np.ndarray:
+    errors = []
+    for i, j, _ in backend.candidates(keyframes):
+        e = backend.edge(keyframes, i, j)
+        if e is not None:
+            d = np.linalg.inv(np.linalg.inv(truth[i]) @ truth[j]) @ e.i_from_j
+            errors.append(np.linalg.norm(d[:3, 3]))
+    return np.array(errors)
+
+
+def test_edges_refined_on_pixels_are_closer_to_the_truth_with_sensor_depth(keyframes_and_truth):
+    feats, truth = keyframes_and_truth
+    noisy = _sensor_depth(feats, 0.03, 0.001)  # up to 5 cm at 3 m in the corners; noise 9 mm at 3 m
+    keyframes = _keyframes(noisy, truth)
+    refined = _edge_errors_m(PoseGraphBackend(BackendConfig(), RansacConfig(), 0.8, seed=0), keyframes, truth)
+    fitted = _edge_errors_m(
+        PoseGraphBackend(BackendConfig(edge_refine_iterations=0), RansacConfig(), 0.8, seed=0), keyframes, truth
+    )
+    assert len(refined) == len(fitted) > 20
+    assert np.median(refined) < 0.8 * np.median(fitted), (np.median(refined), np.median(fitted))
+
+
+def test_rendered_depth_keeps_the_3d_fit(keyframes_and_truth):
+    """Exact depth (the synthetic room's) agrees between views as no sensor's does: the edges stay
+    the 3D–3D fits, identical to the backend without refinement."""
+    feats, truth = keyframes_and_truth
+    keyframes = _keyframes(feats, truth)
+    pairs = [(i, j) for i, j, _ in PoseGraphBackend(BackendConfig(), RansacConfig(), 0.8, 0).candidates(keyframes)][:12]
+    a = PoseGraphBackend(BackendConfig(), RansacConfig(), 0.8, seed=0)
+    b = PoseGraphBackend(BackendConfig(edge_refine_iterations=0), RansacConfig(), 0.8, seed=0)
+    edges = [(a.edge(keyframes, i, j), b.edge(keyframes, i, j)) for i, j in pairs]
+    assert sum(x is not None for x, _ in edges) >= 8
+    assert all((x is None) == (y is None) and (x is None or np.array_equal(x.i_from_j, y.i_from_j)) for x, y in edges)
