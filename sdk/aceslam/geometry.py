@@ -205,7 +205,9 @@ def _skew_np(v_N3: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
 
 
-def _projection_rows(X_N3: np.ndarray, dX_N36: np.ndarray, seen_N3: np.ndarray, baseline_m: float):
+def _projection_rows(
+    X_N3: np.ndarray, dX_N36: np.ndarray, seen_N3: np.ndarray, baseline_m: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Residuals and Jacobians of points ``X`` (camera frame, d/dξ ``dX``) against the camera's
     own points ``seen``: normalized image offset (2 per point) and, for ``baseline_m`` > 0, the
     inverse-depth offset times ``baseline_m`` (1 per point)."""

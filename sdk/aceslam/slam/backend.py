@@ -5,9 +5,10 @@ the drifted poses and relocalizes new views against them. The keyframes of a roo
 places again and again: 3D–3D matches of their tracking keypoints (depth on both sides) give
 relative poses between keyframes far apart in time, which tracking never compared. This module
 builds those edges (sequential ones to the previous keyframes, loop ones to older keyframes whose
-pose is near; each RANSAC fit refined on its inliers' reprojection error), solves the pose graph with GTSAM (Levenberg–Marquardt, a Huber kernel on each edge
-so a wrong edge cannot pull the graph), the first keyframe fixed, and moves the keyframes to the
-solution. :meth:`~aceslam.slam.mapper.Mapper.finalize` then refits the map on the corrected poses.
+pose is near; each RANSAC fit refined on its inliers' reprojection error), solves the pose graph
+with GTSAM (Levenberg–Marquardt, a Huber kernel on each edge so a wrong edge cannot pull the
+graph), the first keyframe fixed, and moves the keyframes to the solution.
+:meth:`~aceslam.slam.mapper.Mapper.finalize` then refits the map on the corrected poses.
 
 Edges are computed once per pair and kept (:meth:`PoseGraphBackend.cached_edge`): the live graph
 of :mod:`aceslam.slam.drift` builds them while the stream runs, and the graph after the last frame
@@ -120,6 +121,8 @@ class PoseGraphBackend:
         pj, pi = pts_j.double().cpu().numpy(), pts_i.double().cpu().numpy()
         inlier = np.linalg.norm(pj @ i_from_j[:3, :3].T + i_from_j[:3, 3] - pi, axis=1) < cfg.inlier_threshold_m
         pj, pi = pj[inlier], pi[inlier]
+        if len(pj) < 6:  # RANSAC counted its inliers otherwise (ray-weighted); too few to refine on
+            return i_from_j
         refined = reprojection_refine(i_from_j, pj, pi, cfg.edge_depth_baseline_m, cfg.edge_refine_iterations)
         return i_from_j if inverse_depth_spread(refined, pj, pi) < cfg.edge_exact_depth_per_m else refined
 
