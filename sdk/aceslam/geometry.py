@@ -200,9 +200,7 @@ def ray_weighted_refine(
 
 
 def _skew_np(v_N3: np.ndarray) -> np.ndarray:
-    z = np.zeros(len(v_N3))
-    x, y, w = v_N3[:, 0], v_N3[:, 1], v_N3[:, 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+    return _skew_N33(torch.from_numpy(np.ascontiguousarray(v_N3))).numpy()
 
 
 def _projection_rows(

@@ -3,10 +3,12 @@
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 from drifted import drift
 
 from aceslam.config import BackendConfig, RansacConfig
+from aceslam.errors import ConfigError
 from aceslam.eval.ate import ate_rmse
 from aceslam.io.trajectory import Trajectory
 from aceslam.slam.backend import PoseGraphBackend
@@ -95,3 +97,9 @@ def test_rendered_depth_keeps_the_3d_fit(keyframes_and_truth):
     edges = [(a.edge(keyframes, i, j), b.edge(keyframes, i, j)) for i, j in pairs]
     assert sum(x is not None for x, _ in edges) >= 8
     assert all((x is None) == (y is None) and (x is None or np.array_equal(x.i_from_j, y.i_from_j)) for x, y in edges)
+
+
+@pytest.mark.parametrize("field", ["edge_refine_iterations", "edge_depth_baseline_m", "edge_exact_depth_per_m"])
+def test_negative_edge_refinement_settings_are_config_errors_naming_the_field(field):
+    with pytest.raises(ConfigError, match=field):
+        BackendConfig(**{field: -1})
