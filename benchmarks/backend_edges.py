@@ -24,6 +24,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from aceslam.eval.ate import ate_rmse  # noqa: E402
+from aceslam.features.extractors import FrameFeatures  # noqa: E402
 from aceslam.geometry import rotation_angle_deg  # noqa: E402
 from aceslam.io.holdout import HoldoutSplit  # noqa: E402
 from aceslam.io.trajectory import poses_from_list  # noqa: E402
@@ -36,7 +37,14 @@ WRONG_M, WRONG_DEG = 0.05, 3.0
 
 VARIANTS: dict[str, dict] = {
     "default": {},
-    "kabsch": {"edge_refine_iterations": 0},  # edges as the 3D–3D RANSAC fits them (before 2026-12-23)
+    "no-depth-cal": {"depth_calibration": False},
+    "cal-3cm": {"depth_calibration_threshold_m": 0.03},
+    "cal-8cm": {"depth_calibration_threshold_m": 0.08},
+    "cal-12cm": {"depth_calibration_threshold_m": 0.12},  # depth as measured (before 2026-12-24)
+    "kabsch": {
+        "edge_refine_iterations": 0,
+        "depth_calibration_rounds": 0,
+    },  # edges as the 3D–3D RANSAC fits them (before 2026-12-23)
     "pixels-only": {"edge_depth_baseline_m": 0.0},
     "depth-heavy": {"edge_depth_baseline_m": 1.0},
     "strict": {"min_inliers": 80, "min_inlier_ratio": 0.5},
@@ -71,7 +79,16 @@ def tracked_keyframes(scene: str, max_frames: int | None, seed: int, every: int,
         g = gt.pose_near(r["t"], 0.02)
         if g is None:
             continue
-        feats = SimpleNamespace(track_descriptors_KD=r["desc"], track_points_K3=r["pts"], timestamp=r["t"])
+        feats = FrameFeatures(  # the tracking keypoints only: the graph never reads the dense features
+            index=0,
+            timestamp=r["t"],
+            descriptors_ND=torch.empty(0, r["desc"].shape[1]),
+            points_cam_N3=torch.empty(0, 3),
+            pixels_N2=np.empty((0, 2), np.float32),
+            colors_N3=np.empty((0, 3), np.uint8),
+            track_descriptors_KD=r["desc"],
+            track_points_K3=r["pts"],
+        )
         kfs.append(SimpleNamespace(features=feats, world_from_cam=np.array(r["pose"]), moving_K=r["moving"]))
         gts.append(g)
     return kfs, gts, gt, saved["config"]
@@ -102,11 +119,13 @@ def run_variant(name: str, overrides: dict, kfs, gts, gt, config) -> str:
     before = kf_ate_cm(gt, kfs)
     result = backend.optimize(kfs)
     after = kf_ate_cm(gt, kfs)
+    depth = result.depth if result else None
     med = lambda xs: 100 * float(np.median(xs)) if xs else float("nan")  # noqa: E731
     return (
         f"{name} | {before:.2f} | {after:.2f} | {sum(not lp for _, lp in kept)}/{sum(lp for _, lp in kept)}"
         f" | {n_wrong} ({n_wrong_loop} loop) | {med([t for t, _ in wrong]):.1f} | {med([t for t, _ in odo]):.1f}"
         f" | {100 * result.max_move_m if result else float('nan'):.1f}"
+        + (f" | {1000 * depth.sigma_before_per_m:.2f} → {1000 * depth.sigma_after_per_m:.2f}" if depth else " | –")
     )
 
 
@@ -122,7 +141,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"# {args.mode}, first {args.max_frames} frames, every {args.holdout_every}-th held out; wrong edge > 5 cm or 3°")
     print(
-        "scene | seed | variant | kf ATE tracked cm | kf ATE graph cm | edges seq/loop | wrong | edge err med cm | odometry err med cm | max move cm"
+        "scene | seed | variant | kf ATE tracked cm | kf ATE graph cm | edges seq/loop | wrong | edge err med cm | odometry err med cm | max move cm | depth fit sigma 1e-3/m"
     )
     for scene in args.scenes:
         for seed in range(args.seeds):

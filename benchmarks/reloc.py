@@ -27,7 +27,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from aceslam.artifact import build_artifact, parse, serialize  # noqa: E402
-from aceslam.artifact.maps import SceneMap  # noqa: E402
+from aceslam.artifact.maps import SceneMap, run_training_stats  # noqa: E402
 from aceslam.eval.ate import ate_rmse  # noqa: E402
 from aceslam.eval.reloc import QueryOutcome, evaluate_queries, map_to_reference  # noqa: E402
 from aceslam.io.holdout import HoldoutSplit  # noqa: E402
@@ -85,7 +85,8 @@ def ours(
     torch.manual_seed(seed)
     run = run_slam(split, cfg, progress=clock)
     ex = run.extractor
-    blob = serialize(build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, {}), None)
+    stats = run_training_stats(run)  # its depth correction with it: queries are corrected as the map was
+    blob = serialize(build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, stats), None)
     if save is not None:  # the map, its keyframes and the held-out list: query variants without re-mapping
         from aceslam.io.holdout import write_timestamps
         from aceslam.io.trajectory import write_tum_trajectory

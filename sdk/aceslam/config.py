@@ -240,6 +240,13 @@ class BackendConfig:
     edge_refine_iterations: int = 10  # Gauss–Newton steps on an edge's inliers' reprojection error, both ways (0 = the 3D–3D fit)
     edge_depth_baseline_m: float = 0.3  # that refinement's inverse-depth term, as a stereo baseline, metres (0 = none)
     edge_exact_depth_per_m: float = 0.001  # views whose inverse depths agree this well (robust sigma, 1/m) keep the 3D–3D fit
+    depth_calibration_rounds: int = (
+        3  # rounds of: fit the depth's fixed pattern on the edges' matches, correct, solve again (0 = off)
+    )
+    depth_calibration_threshold_m: float = (
+        0.08  # that fit's matches: those agreeing in 3D within this at the solved poses, metres
+    )
+    depth_calibration_min_points: int = 2000  # and needs this many match directions (else depth as measured)
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
     sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees
     live: bool = False  # correct the online poses by a graph solved while the stream runs (on in offline presets)
@@ -259,6 +266,15 @@ class BackendConfig:
             raise ConfigError(f"backend distances and thresholds must be > 0: {self}")
         if self.sigma_trans_m <= 0 or self.sigma_rot_deg <= 0:
             raise ConfigError(f"backend noise must be > 0: {self}")
+        if (
+            self.depth_calibration_rounds < 0
+            or self.depth_calibration_min_points < 100
+            or self.depth_calibration_threshold_m <= 0
+        ):
+            raise ConfigError(
+                "depth_calibration_rounds must be >= 0, depth_calibration_min_points >= 100 and depth_calibration_threshold_m > 0, got "
+                f"{self.depth_calibration_rounds}, {self.depth_calibration_min_points}, {self.depth_calibration_threshold_m}"
+            )
         if min(self.edge_refine_iterations, self.edge_depth_baseline_m, self.edge_exact_depth_per_m) < 0:
             raise ConfigError(
                 "edge_refine_iterations, edge_depth_baseline_m and edge_exact_depth_per_m must be >= 0, got "

@@ -17,6 +17,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -24,6 +25,7 @@ import torch
 
 from aceslam.artifact import MapArtifact
 from aceslam.config import RansacConfig
+from aceslam.io.depth_correction import DepthCorrection
 from aceslam.reloc.heads import SceneHead
 from aceslam.reloc.ransac import ransac_pose
 from aceslam_client.protocol.wire import KIND_RGBD, CameraModel, Query
@@ -48,6 +50,11 @@ class LoadedMap:
     @property
     def descriptor_dim(self) -> int:
         return self.artifact.descriptor_dim
+
+    @cached_property
+    def depth_correction(self) -> DepthCorrection | None:
+        """The depth sensor's fixed pattern the map was corrected for (RGB-D queries get it too)."""
+        return DepthCorrection.from_stats(self.artifact.training_stats)
 
     def predict(self, descriptors_ND: torch.Tensor) -> torch.Tensor:
         """World points (N, 3) float32 metres for descriptors (N, D) float32 on ``device``."""
@@ -155,12 +162,17 @@ class Localizer:
             desc, geom = desc[keep], geom[keep.numpy()]
         return PreparedQuery(query, desc.to(self.device), np.array(geom, dtype=np.float32), generator)  # writable copy
 
-    def solve(self, prepared: PreparedQuery, world_M3: torch.Tensor, predict_ms: float) -> Outcome:
-        """Pose from predicted world points (M, 3): Kabsch RANSAC (RGB-D) or PnP-RANSAC (RGB)."""
+    def solve(
+        self, prepared: PreparedQuery, world_M3: torch.Tensor, predict_ms: float, depth_correction: DepthCorrection | None = None
+    ) -> Outcome:
+        """Pose from predicted world points (M, 3): Kabsch RANSAC (RGB-D, its points corrected as
+        the map's were) or PnP-RANSAC (RGB)."""
         t0 = time.perf_counter()
         q = prepared.query
         if q.kind == KIND_RGBD:
             pts = torch.from_numpy(prepared.geometry_M).to(self.device, torch.float32)
+            if depth_correction is not None:
+                pts = depth_correction.apply(pts)
             r = ransac_pose(pts, world_M3, self.ransac, prepared.generator)
             success, pose, ratio, inliers = r.success, r.world_from_cam, r.inlier_ratio, r.inliers
         else:
@@ -174,7 +186,7 @@ class Localizer:
         prepared = self.prepare(query)
         t0 = time.perf_counter()
         world = lm.predict(prepared.descriptors_MD)
-        return self.solve(prepared, world, (time.perf_counter() - t0) * 1000)
+        return self.solve(prepared, world, (time.perf_counter() - t0) * 1000, lm.depth_correction)
 
     def _pnp(
         self, world_M3: np.ndarray, keypoints_M2: np.ndarray, camera: CameraModel | None

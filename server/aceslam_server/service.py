@@ -179,7 +179,7 @@ class Services:
         lm, prepared = await self._compute(lambda: (self.cache.get(key), self.localizer.prepare(query)))
         assert self.batcher is not None  # only called when batching is on
         world, predict_ms = await self.batcher.predict(lm, prepared.descriptors_MD)
-        return await self._compute(lambda: self.localizer.solve(prepared, world, predict_ms))
+        return await self._compute(lambda: self.localizer.solve(prepared, world, predict_ms, lm.depth_correction))
 
     @staticmethod
     def _response(map_id: str, o: Outcome, decode_ms: float, total_ms: float) -> LocalizeResponse:

@@ -22,6 +22,7 @@ from aceslam.config import QUERY_RAY_ITERATIONS, QUERY_REFINE_ITERATIONS, Featur
 from aceslam.device import resolve_device
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.io.camera import Intrinsics, RGBDFrame
+from aceslam.io.depth_correction import DepthCorrection
 from aceslam.reloc.ransac import RelocResult, ransac_pose
 
 log = logging.getLogger(__name__)
@@ -41,9 +42,9 @@ def signing_key_for(path: Path | None):
     return key, note
 
 
-def write_map_file(run, path: Path, signing_key) -> int:
-    """Write the run's map as a signed artifact; returns its size in bytes."""
-    stats = {
+def run_training_stats(run) -> dict[str, int | float]:
+    """What a map records of the run that made it (numbers only), its depth correction included."""
+    stats: dict[str, int | float] = {
         "frames_total": run.frames_total,
         "frames_processed": run.frames_processed,
         "keyframes": len(run.system.keyframes),
@@ -51,8 +52,15 @@ def write_map_file(run, path: Path, signing_key) -> int:
         "samples": run.system.samples_seen,
         "feature_scale": run.config.features.scale,
     }
+    if run.system.depth_correction is not None:
+        stats |= run.system.depth_correction.to_stats()
+    return stats
+
+
+def write_map_file(run, path: Path, signing_key) -> int:
+    """Write the run's map as a signed artifact; returns its size in bytes."""
     ex = run.extractor
-    art = build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, stats)
+    art = build_artifact(run.system.head, ex.extractor_id, ex.weights_sha256, ex.descriptor_dim, run_training_stats(run))
     save_map(path, art, signing_key)
     return path.stat().st_size
 
@@ -76,6 +84,8 @@ class SceneMap:
         self.feature_config = feature_config or FeatureConfig(kind=kind, scale=scale)
         self.ransac = ransac or RansacConfig(refine_iterations=QUERY_REFINE_ITERATIONS, ray_iterations=QUERY_RAY_ITERATIONS)
         self.generator = torch.Generator().manual_seed(seed)
+        # the depth sensor's fixed pattern, as the map's keyframes were corrected (queries from that sensor)
+        self.depth_correction = DepthCorrection.from_stats(artifact.training_stats)
         self._extractor: Extractor | None = None
 
     @property
@@ -113,6 +123,8 @@ class SceneMap:
         if n > self.ransac.max_points:
             keep = torch.randperm(n, generator=self.generator)[: self.ransac.max_points].to(self.device)
             desc, pts = desc[keep], pts[keep]
+        if self.depth_correction is not None:
+            pts = self.depth_correction.apply(pts)
         with torch.no_grad():
             world = self.head(desc)
         return ransac_pose(pts, world, self.ransac, self.generator)

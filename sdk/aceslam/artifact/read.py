@@ -64,8 +64,10 @@ from aceslam.errors import (
     ArtifactUnsupportedVersionError,
     ConfigError,
     ExtractorMismatchError,
+    InputError,
 )
 from aceslam.fileio import read_bounded
+from aceslam.io.depth_correction import DepthCorrection
 
 # -- header fields, one reader each (run in this order: the first bad field is the one reported) --
 
@@ -142,6 +144,10 @@ def _read_training_stats(h: Mapping[str, Any]) -> dict[str, int | float]:
         if not 0 < len(k) <= MAX_STR or not finite(v):
             raise bad_header("training_stats must map non-empty names to finite numbers")
         stats[k] = v
+    try:  # a map records its depth correction whole or not at all
+        DepthCorrection.from_stats(stats)
+    except InputError as e:
+        raise bad_header(str(e)) from None
     return stats
 
 

@@ -31,19 +31,24 @@ from aceslam.config import BackendConfig, RansacConfig
 from aceslam.features.matching import mutual_matches
 from aceslam.geometry import inverse_depth_spread, reprojection_refine
 from aceslam.reloc.ransac import ransac_pose
+from aceslam.slam.depth_calibration import DepthFit, fit_depth_correction
 from aceslam.slam.frames import Keyframe
 
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Edge:
-    """A relative pose between keyframes ``i`` < ``j``: ``i_from_j`` (4×4, metres) from ``inliers`` matches."""
+    """A relative pose between keyframes ``i`` < ``j``: ``i_from_j`` (4×4, metres) from ``inliers`` matches;
+    ``points_j_M3`` / ``points_i_M3``: the matched keypoints (each keyframe's camera frame, metres),
+    which calibrate the depth (:mod:`aceslam.slam.depth_calibration`); None for tracking's edges."""
 
     i: int
     j: int
     i_from_j: np.ndarray
     inliers: int
+    points_j_M3: np.ndarray | None = None
+    points_i_M3: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,7 @@ class BackendResult:
     max_move_m: float
     error_before: float
     error_after: float
+    depth: DepthFit | None = None  # the depth's fixed pattern found and corrected (None: not fitted)
 
 
 def _static_keypoints(kf: Keyframe) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -92,12 +98,17 @@ class PoseGraphBackend:
 
     def edge(self, keyframes: list[Keyframe], i: int, j: int) -> Edge | None:
         """The relative pose of keyframes ``i`` and ``j`` from their keypoint matches, or None."""
-        rel = self.relative(keyframes[i], keyframes[j])
-        return None if rel is None else Edge(i, j, rel[0], rel[1])
+        rel = self._matched(keyframes[i], keyframes[j])
+        return None if rel is None else Edge(i, j, *rel)
 
     def relative(self, older: Keyframe, newer: Keyframe) -> tuple[np.ndarray, int] | None:
         """``older_from_newer`` (4×4, metres) and its inlier count from the two frames' static
         tracking-keypoint matches (3D–3D), or None when too few agree."""
+        rel = self._matched(older, newer)
+        return None if rel is None else (rel[0], rel[1])
+
+    def _matched(self, older: Keyframe, newer: Keyframe) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
+        """:meth:`relative`, with the matched points of ``newer`` and ``older`` (float64, ``(M, 3)``)."""
         kp_i, kp_j = _static_keypoints(older), _static_keypoints(newer)
         if kp_i is None or kp_j is None:
             return None
@@ -109,16 +120,16 @@ class PoseGraphBackend:
         r = ransac_pose(pts_j, pts_i, self.ransac, self.generator)
         if not r.success:
             return None
-        return self._reprojection_refined(r.world_from_cam, pts_j, pts_i), r.inliers
+        pj, pi = pts_j.double().cpu().numpy(), pts_i.double().cpu().numpy()
+        return self._reprojection_refined(r.world_from_cam, pj, pi), r.inliers, pj, pi
 
-    def _reprojection_refined(self, i_from_j: np.ndarray, pts_j: torch.Tensor, pts_i: torch.Tensor) -> np.ndarray:
+    def _reprojection_refined(self, i_from_j: np.ndarray, pj: np.ndarray, pi: np.ndarray) -> np.ndarray:
         """``i_from_j`` refined on the reprojection error of its 3D inliers (docs/design.md#backend.edge_refine_iterations):
         a sensor's pixel is more trustworthy than the depth behind it, most of all at a distance;
         where the two views' depths agree as no sensor's do (rendered depth), the 3D–3D fit stays."""
         cfg = self.config
         if cfg.edge_refine_iterations == 0:
             return i_from_j
-        pj, pi = pts_j.double().cpu().numpy(), pts_i.double().cpu().numpy()
         inlier = np.linalg.norm(pj @ i_from_j[:3, :3].T + i_from_j[:3, 3] - pi, axis=1) < cfg.inlier_threshold_m
         pj, pi = pj[inlier], pi[inlier]
         if len(pj) < 6:  # RANSAC counted its inliers otherwise (ray-weighted); too few to refine on
@@ -171,8 +182,17 @@ class PoseGraphBackend:
         if not any(is_loop for _, is_loop in edges):
             log.info("pose graph: no loop edge among %d keyframes; poses left as tracked", len(keyframes))
             return None
-        solved, before, after = self.solve([kf.world_from_cam for kf in keyframes], [e for e, _ in edges])
-        moves = [float(np.linalg.norm(p[:3, 3] - kf.world_from_cam[:3, 3])) for p, kf in zip(solved, keyframes)]
+        tracked = [kf.world_from_cam for kf in keyframes]
+        solved, before, after = self.solve(tracked, [e for e, _ in edges])
+        depth = None
+        for _ in range(self.config.depth_calibration_rounds):  # each round fits what the last one left
+            fit = self._calibrate_depth(keyframes, [e for e, _ in edges], solved)
+            if fit is None:
+                break
+            depth = fit if depth is None else depth.then(fit)
+            edges = [(e, loop) for e, loop in ((self.cached_edge(keyframes, e.i, e.j), loop) for e, loop in edges) if e]
+            solved, _, after = self.solve(solved, [e for e, _ in edges])
+        moves = [float(np.linalg.norm(p[:3, 3] - t[:3, 3])) for p, t in zip(solved, tracked)]
         for p, kf in zip(solved, keyframes):
             kf.world_from_cam = p
         result = BackendResult(
@@ -181,9 +201,25 @@ class PoseGraphBackend:
             max_move_m=max(moves),
             error_before=before,
             error_after=after,
+            depth=depth,
         )
         log.info("pose graph: %s", result)
         return result
+
+    def _calibrate_depth(self, keyframes: list[Keyframe], edges: list[Edge], solved: list[np.ndarray]) -> DepthFit | None:
+        """Fit the depth's fixed pattern from ``edges``' matches at the ``solved`` poses and correct
+        every keyframe's camera points with it (docs/design.md#backend.depth_calibration); the
+        edge cache is emptied so the edges are fitted again. None when too little to fit on, or
+        when the views' depths already agree as rendered depth does."""
+        cfg = self.config
+        matches = [(e.i, e.j, e.points_j_M3, e.points_i_M3) for e in edges if e.points_j_M3 is not None]
+        fit = fit_depth_correction(matches, solved, cfg.depth_calibration_threshold_m, cfg.depth_calibration_min_points)  # type: ignore[arg-type]
+        if fit is None or fit.sigma_before_per_m < cfg.edge_exact_depth_per_m:
+            return None  # rendered depth has no sensor's pattern: a fit would only absorb pose error
+        for kf in keyframes:
+            kf.features = fit.correction.applied_to(kf.features)
+        self._edges.clear()
+        return fit
 
     def solve(
         self, initial: list[np.ndarray], edges: list[Edge], weak: list[Edge] | None = None, weak_scale: float = 1.0

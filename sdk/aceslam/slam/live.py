@@ -86,7 +86,7 @@ class LiveSummary:
             "map_steps": self.system.map_steps_done,
             "samples": self.system.samples_seen,
             "feature_scale": float(self.system.config.features.scale),
-        }
+        } | ({} if self.system.depth_correction is None else self.system.depth_correction.to_stats())
 
 
 def frame_features(

@@ -18,6 +18,7 @@ import torch
 
 from aceslam.config import QUERY_RAY_ITERATIONS, SlamConfig
 from aceslam.features.extractors import FrameFeatures
+from aceslam.io.depth_correction import DepthCorrection
 from aceslam.reloc.heads import SceneHead, build_head
 from aceslam.reloc.ransac import RelocResult
 from aceslam.slam.backend import BackendResult, PoseGraphBackend
@@ -86,6 +87,8 @@ class AceSlam:
         self.keyframes: list[Keyframe] = []
         self.latest: Keyframe | None = None
         self.previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
+        # the depth's fixed pattern the pose graph found; the keyframes' points carry it (maps record it)
+        self.depth_correction: DepthCorrection | None = None
 
     @property
     def initialized(self) -> bool:
@@ -186,7 +189,10 @@ class AceSlam:
         None when it is off, the poses are fixed (ground truth), or there is no loop edge."""
         if not (self.config.backend.enabled and self.poses.moves_poses):
             return None
-        return self.backend.optimize(self.keyframes)
+        result = self.backend.optimize(self.keyframes)
+        if result is not None and result.depth is not None:
+            self.depth_correction = result.depth.correction
+        return result
 
     def finalize(self, progress: StepsFn | None = None) -> int:
         """Refit the map to every keyframe (see :meth:`Mapper.finalize`); returns the steps taken."""

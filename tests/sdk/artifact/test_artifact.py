@@ -385,6 +385,7 @@ def test_tensor_names_shapes_and_dtype_checked_against_head_config() -> None:
         {"producer": ""},
         {"training_stats": {"frames": "many"}},
         {"training_stats": {"frames": True}},
+        {"training_stats": {"depth_correction_x": 0.01}},  # a depth correction is recorded whole or not at all
         {"bounds": {"centre_3": [0, 0], "half_extent_m": 5.0}},
         {"head": {"kind": "cnn", "hidden": 16, "layers": 2, "grid": 4, "basis_half_extent_m": 3.0}},
         {"head": {"kind": "trimlp", "hidden": 10**9, "layers": 2, "grid": 4, "basis_half_extent_m": 3.0}},

@@ -10,6 +10,7 @@ from drifted import drift
 from aceslam.config import BackendConfig, RansacConfig
 from aceslam.errors import ConfigError
 from aceslam.eval.ate import ate_rmse
+from aceslam.io.depth_correction import DepthCorrection
 from aceslam.io.trajectory import Trajectory
 from aceslam.slam.backend import PoseGraphBackend
 from aceslam.slam.frames import Keyframe
@@ -103,3 +104,47 @@ def test_rendered_depth_keeps_the_3d_fit(keyframes_and_truth):
 def test_negative_edge_refinement_settings_are_config_errors_naming_the_field(field):
     with pytest.raises(ConfigError, match=field):
         BackendConfig(**{field: -1})
+
+
+def test_a_fixed_depth_pattern_is_found_and_corrected(keyframes_and_truth):
+    """Depth with a fixed pattern over the image (as Bonn's structured-light sensor has), plus
+    noise: the pose graph fits the pattern from its own matches, with no ground truth, and its
+    keyframes land closer to the truth than without the fit."""
+    feats, truth = keyframes_and_truth
+    pattern = DepthCorrection((0.01, -0.01, 0.04, 0.03, -0.02))  # inverse depth, 1/m: ~7 cm at 3 m in the corners
+    sensed = [pattern.applied_to(f) for f in _sensor_depth(feats, 0.0, 0.001)]
+    start = [truth[0]] + [t @ drift(i) for i, t in enumerate(truth) if i > 0]
+    ates, fits = {}, {}
+    for on in (True, False):
+        keyframes = _keyframes(sensed, start)
+        result = PoseGraphBackend(BackendConfig(depth_calibration_rounds=3 if on else 0), RansacConfig(), 0.8, seed=0).optimize(
+            keyframes
+        )
+        assert result is not None
+        ates[on], fits[on] = _ate(feats, truth, keyframes), result.depth
+    assert fits[False] is None and fits[True] is not None
+    # the pattern mostly undone where the keyframes saw the room (the offsets at their points,
+    # 1/m; this short sweep of 16 keyframes leaves part of it unobservable)
+    p = np.concatenate([f.track_points_K3.double().numpy() for f in feats])
+    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+    true, fitted = pattern.offset_N(x, y), fits[True].correction.offset_N(x, y)
+    assert np.sqrt(np.mean((true + fitted) ** 2)) < 0.7 * np.sqrt(np.mean(true**2)), (true, fitted, ates)
+    assert fits[True].sigma_after_per_m < 0.8 * fits[True].sigma_before_per_m
+    assert ates[True] < 0.5 * ates[False], ates
+
+
+def test_too_few_matches_leave_the_depth_as_measured(keyframes_and_truth):
+    feats, truth = keyframes_and_truth
+    keyframes = _keyframes(feats, truth)
+    result = PoseGraphBackend(BackendConfig(depth_calibration_min_points=10**9), RansacConfig(), 0.8, seed=0).optimize(keyframes)
+    assert result is not None and result.depth is None
+    assert all(k.features is f for k, f in zip(keyframes, feats))
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("depth_calibration_rounds", -1), ("depth_calibration_min_points", 10), ("depth_calibration_threshold_m", 0.0)],
+)
+def test_invalid_depth_calibration_settings_are_config_errors_naming_the_field(field, value):
+    with pytest.raises(ConfigError, match=field):
+        BackendConfig(**{field: value})
