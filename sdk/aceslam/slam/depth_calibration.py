@@ -19,6 +19,10 @@ from aceslam.io.depth_correction import TERMS, DepthCorrection
 
 log = logging.getLogger(__name__)
 
+# a fitted offset larger than this anywhere the matches are (1/m; 20 cm at 2 m) is no sensor's
+# pattern but pose error taken for one: refused (first rounds' largest in the image corners:
+# Bonn 0.028, fr1/rpy 0.007)
+MAX_OFFSET_PER_M = 0.05
 # one edge's matches: (keyframe i, keyframe j, j's points (M, 3), i's points (M, 3)), camera frames, metres
 EdgeMatches = tuple[int, int, np.ndarray, np.ndarray]
 
@@ -100,6 +104,11 @@ def fit_depth_correction(
         r = _residuals(c, a, b, R, t)
         if np.abs(dc).max() < 1e-6:
             break
-    fit = DepthFit(DepthCorrection(tuple(float(v) for v in c)), len(r), before, _robust_sigma(r))  # type: ignore[arg-type]
+    corr = DepthCorrection(tuple(float(v) for v in c))  # type: ignore[arg-type]
+    largest = float(np.abs(np.concatenate([corr.offset_N(p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]) for p in (a, b)])).max())
+    if largest > MAX_OFFSET_PER_M:
+        log.warning("depth correction refused: an offset of %.3f /m is no sensor's pattern", largest)
+        return None
+    fit = DepthFit(corr, len(r), before, _robust_sigma(r))
     log.info("depth correction: %s", fit)
     return fit
