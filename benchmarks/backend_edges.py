@@ -37,14 +37,10 @@ WRONG_M, WRONG_DEG = 0.05, 3.0
 
 VARIANTS: dict[str, dict] = {
     "default": {},
-    "no-depth-cal": {"depth_calibration": False},
-    "cal-3cm": {"depth_calibration_threshold_m": 0.03},
-    "cal-8cm": {"depth_calibration_threshold_m": 0.08},
-    "cal-12cm": {"depth_calibration_threshold_m": 0.12},  # depth as measured (before 2026-12-24)
-    "kabsch": {
-        "edge_refine_iterations": 0,
-        "depth_calibration_rounds": 0,
-    },  # edges as the 3D–3D RANSAC fits them (before 2026-12-23)
+    "depth-cal": {"depth_calibration_rounds": 3},  # the depth's fixed pattern fitted (off by default)
+    "depth-cal-1": {"depth_calibration_rounds": 1},
+    "depth-cal-3cm": {"depth_calibration_rounds": 3, "depth_calibration_threshold_m": 0.03},
+    "kabsch": {"edge_refine_iterations": 0},  # edges as the 3D–3D RANSAC fits them (before 2026-12-23)
     "pixels-only": {"edge_depth_baseline_m": 0.0},
     "depth-heavy": {"edge_depth_baseline_m": 1.0},
     "strict": {"min_inliers": 80, "min_inlier_ratio": 0.5},
@@ -133,7 +129,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", nargs="+", default=["bonn_crowd_head"], choices=SCENES)
     ap.add_argument("--seeds", type=int, default=1)
-    ap.add_argument("--max-frames", type=int, default=300)
+    ap.add_argument("--max-frames", type=int, default=300, help="first N frames (0: the whole sequence)")
     ap.add_argument("--holdout-every", type=int, default=10)
     ap.add_argument("--mode", choices=("offline", "realtime"), default="offline")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
@@ -145,7 +141,9 @@ def main() -> None:
     )
     for scene in args.scenes:
         for seed in range(args.seeds):
-            kfs, gts, gt, config = tracked_keyframes(scene, args.max_frames, seed, args.holdout_every, args.mode, args.cache)
+            kfs, gts, gt, config = tracked_keyframes(
+                scene, args.max_frames or None, seed, args.holdout_every, args.mode, args.cache
+            )
             for name in args.variants:
                 print(f"{scene} | {seed} | " + run_variant(name, VARIANTS[name], kfs, gts, gt, config), flush=True)
 

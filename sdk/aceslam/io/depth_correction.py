@@ -37,7 +37,7 @@ def basis_N5(x_N, y_N):
 class DepthCorrection:
     """``coeffs``: the inverse-depth offset's coefficients (1/m) for :data:`TERMS`."""
 
-    coeffs: tuple[float, float, float, float, float]
+    coeffs: tuple[float, ...]
 
     def __post_init__(self) -> None:
         if len(self.coeffs) != len(TERMS) or not all(math.isfinite(c) for c in self.coeffs):
@@ -80,4 +80,4 @@ class DepthCorrection:
             return None
         if not all(present):
             raise InputError(f"the map records only part of its depth correction: {[k for k in keys if k in stats]}")
-        return cls(tuple(float(stats[k]) for k in keys))  # type: ignore[arg-type]
+        return cls(tuple(float(stats[k]) for k in keys))

@@ -43,7 +43,7 @@ class DepthFit:
         coeffs = tuple(a + b for a, b in zip(self.correction.coeffs, later.correction.coeffs))
         return DepthFit(
             DepthCorrection(coeffs), later.residuals, self.sigma_before_per_m, later.sigma_after_per_m, self.rounds + 1
-        )  # type: ignore[arg-type]
+        )
 
 
 def _stacked(matches: list[EdgeMatches], poses_K44: list[np.ndarray], threshold_m: float):
@@ -64,7 +64,7 @@ def _stacked(matches: list[EdgeMatches], poses_K44: list[np.ndarray], threshold_
 
 def _residuals(coeffs: np.ndarray, a: np.ndarray, b: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Inverse-depth disagreement (1/m) of each match both ways under the correction ``coeffs``."""
-    corr = DepthCorrection(tuple(coeffs))  # type: ignore[arg-type]
+    corr = DepthCorrection(tuple(float(v) for v in coeffs))
     a, b = corr.apply(a), corr.apply(b)
     X = np.einsum("nij,nj->ni", R, a) + t  # j's point in i's camera
     Y = np.einsum("nji,nj->ni", R, b - t)  # i's point in j's camera
@@ -104,7 +104,7 @@ def fit_depth_correction(
         r = _residuals(c, a, b, R, t)
         if np.abs(dc).max() < 1e-6:
             break
-    corr = DepthCorrection(tuple(float(v) for v in c))  # type: ignore[arg-type]
+    corr = DepthCorrection(tuple(float(v) for v in c))
     largest = float(np.abs(np.concatenate([corr.offset_N(p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]) for p in (a, b)])).max())
     if largest > MAX_OFFSET_PER_M:
         log.warning("depth correction refused: an offset of %.3f /m is no sensor's pattern", largest)

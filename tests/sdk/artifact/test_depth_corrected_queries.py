@@ -10,7 +10,7 @@ from aceslam.io.depth_correction import DepthCorrection
 from aceslam.reloc.heads import build_head
 
 SENSOR = DepthCorrection((0.01, -0.01, 0.04, 0.03, -0.02))  # what the sensor adds to the inverse depth, 1/m
-UNDO = DepthCorrection(tuple(-c for c in SENSOR.coeffs))  # type: ignore[arg-type]
+UNDO = DepthCorrection(tuple(-c for c in SENSOR.coeffs))
 
 
 def _scene_map(stats: dict) -> SceneMap:

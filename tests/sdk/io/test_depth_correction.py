@@ -45,4 +45,4 @@ def test_non_finite_or_wrongly_sized_coefficients_are_input_errors():
     with pytest.raises(InputError):
         DepthCorrection((0.0, float("nan"), 0.0, 0.0, 0.0))
     with pytest.raises(InputError):
-        DepthCorrection((0.0, 0.0))  # type: ignore[arg-type]
+        DepthCorrection((0.0, 0.0))

@@ -136,7 +136,9 @@ def test_a_fixed_depth_pattern_is_found_and_corrected(keyframes_and_truth):
 def test_too_few_matches_leave_the_depth_as_measured(keyframes_and_truth):
     feats, truth = keyframes_and_truth
     keyframes = _keyframes(feats, truth)
-    result = PoseGraphBackend(BackendConfig(depth_calibration_min_points=10**9), RansacConfig(), 0.8, seed=0).optimize(keyframes)
+    result = PoseGraphBackend(
+        BackendConfig(depth_calibration_rounds=3, depth_calibration_min_points=10**9), RansacConfig(), 0.8, seed=0
+    ).optimize(keyframes)
     assert result is not None and result.depth is None
     assert all(k.features is f for k, f in zip(keyframes, feats))
 
