@@ -1,14 +1,15 @@
-"""A depth sensor's fixed error pattern over the image, as an inverse-depth offset.
+"""A depth sensor's fixed error pattern over the image, as a depth scale.
 
-Structured-light sensors (Kinect, Xtion) measure disparity; their error at range is mostly a fixed
-pattern over the image rather than scatter (docs/experiments.md#depth-and-rotation: on Bonn the
-same point's depth seen from two frames disagreed by −3 to +6 cm at 3 m depending on the image
-column). An error of constant disparity is one of constant inverse depth, so the corrected
-inverse depth is ``1/z + δ(x, y)`` with ``δ`` a quadratic in the normalized image coordinates
-``x = X/Z``, ``y = Y/Z``, without a constant term (a constant offset is only weakly observable
-from the views themselves; docs/design.md#backend.depth_calibration).
-:mod:`aceslam.slam.depth_calibration` fits it; maps carry it so queries from the same sensor
-are corrected the same way.
+Structured-light sensors (Kinect, Xtion) err at range mostly by a fixed pattern over the image
+rather than scatter (docs/experiments.md#depth-and-rotation: on Bonn the same point's depth seen
+from two frames disagreed by −3 to +6 cm at 3 m depending on the image column). The corrected
+depth is ``z · exp(m(x, y))`` with ``m`` a quadratic in the normalized image coordinates
+``x = X/Z``, ``y = Y/Z``, without a constant term (a constant is a uniform scale of the room,
+not observable from the views themselves); ``exp`` so that corrections compose by adding their
+coefficients. A scale, not an inverse-depth offset (a fixed disparity error): on whole Bonn the
+offset's fit made the graph worse where the static points are far, the scale's did not
+(docs/design.md#backend.depth_calibration). :mod:`aceslam.slam.depth_calibration` fits it; maps
+carry it so queries from the same sensor are corrected the same way.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from aceslam.errors import InputError
 
 TERMS = ("x", "y", "xx", "xy", "yy")  # the basis, in the order of ``coeffs``
 STATS_PREFIX = "depth_correction_"  # how maps record the coefficients in ``training_stats``
-_MIN_INVERSE_DEPTH = 1e-3  # a corrected point never goes past 1 km (a wild fit cannot flip it)
+_MAX_LOG_SCALE = 0.5  # a correction never scales a depth by more than e^±0.5 (a wild fit stays bounded)
 
 
 def basis_N5(x_N, y_N):
@@ -35,7 +36,7 @@ def basis_N5(x_N, y_N):
 
 @dataclass(frozen=True)
 class DepthCorrection:
-    """``coeffs``: the inverse-depth offset's coefficients (1/m) for :data:`TERMS`."""
+    """``coeffs``: the log depth scale's coefficients for :data:`TERMS` (dimensionless)."""
 
     coeffs: tuple[float, ...]
 
@@ -43,8 +44,8 @@ class DepthCorrection:
         if len(self.coeffs) != len(TERMS) or not all(math.isfinite(c) for c in self.coeffs):
             raise InputError(f"a depth correction needs {len(TERMS)} finite coefficients, got {self.coeffs}")
 
-    def offset_N(self, x_N, y_N):
-        """The inverse-depth offset (1/m) at normalized image coordinates ``(N,)`` (numpy or torch)."""
+    def log_scale_N(self, x_N, y_N):
+        """The log depth scale at normalized image coordinates ``(N,)`` (numpy or torch)."""
         c = self.coeffs
         if isinstance(x_N, torch.Tensor):
             return basis_N5(x_N, y_N) @ torch.tensor(c, dtype=x_N.dtype, device=x_N.device)
@@ -55,10 +56,10 @@ class DepthCorrection:
         to the corrected depth; same type, dtype and device."""
         if len(points_N3) == 0:
             return points_N3
-        x, y, z = points_N3[:, 0] / points_N3[:, 2], points_N3[:, 1] / points_N3[:, 2], points_N3[:, 2]
-        inv = 1.0 / z + self.offset_N(x, y)
-        inv = inv.clamp(min=_MIN_INVERSE_DEPTH) if isinstance(inv, torch.Tensor) else np.maximum(inv, _MIN_INVERSE_DEPTH)
-        return points_N3 * ((1.0 / inv) / z)[:, None]
+        m = self.log_scale_N(points_N3[:, 0] / points_N3[:, 2], points_N3[:, 1] / points_N3[:, 2])
+        if isinstance(m, torch.Tensor):
+            return points_N3 * m.clamp(-_MAX_LOG_SCALE, _MAX_LOG_SCALE).exp()[:, None]
+        return points_N3 * np.exp(np.clip(m, -_MAX_LOG_SCALE, _MAX_LOG_SCALE))[:, None]
 
     def applied_to(self, feats):
         """A :class:`~aceslam.features.extractors.FrameFeatures` with its camera points corrected."""

@@ -19,10 +19,10 @@ from aceslam.io.depth_correction import TERMS, DepthCorrection
 
 log = logging.getLogger(__name__)
 
-# a fitted offset larger than this anywhere the matches are (1/m; 20 cm at 2 m) is no sensor's
-# pattern but pose error taken for one: refused (first rounds' largest in the image corners:
-# Bonn 0.028, fr1/rpy 0.007)
-MAX_OFFSET_PER_M = 0.05
+# a fitted log scale larger than this anywhere the matches are (20%) is no sensor's pattern but
+# pose error taken for one: refused (first rounds' largest in the image corners: Bonn ~0.08,
+# fr1/rpy ~0.02)
+MAX_LOG_SCALE = 0.2
 # one edge's matches: (keyframe i, keyframe j, j's points (M, 3), i's points (M, 3)), camera frames, metres
 EdgeMatches = tuple[int, int, np.ndarray, np.ndarray]
 
@@ -39,7 +39,7 @@ class DepthFit:
     rounds: int = 1
 
     def then(self, later: DepthFit) -> DepthFit:
-        """This fit followed by ``later`` (fitted on points this one corrected): the offsets add."""
+        """This fit followed by ``later`` (fitted on points this one corrected): the log scales add."""
         coeffs = tuple(a + b for a, b in zip(self.correction.coeffs, later.correction.coeffs))
         return DepthFit(
             DepthCorrection(coeffs), later.residuals, self.sigma_before_per_m, later.sigma_after_per_m, self.rounds + 1
@@ -105,9 +105,9 @@ def fit_depth_correction(
         if np.abs(dc).max() < 1e-6:
             break
     corr = DepthCorrection(tuple(float(v) for v in c))
-    largest = float(np.abs(np.concatenate([corr.offset_N(p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]) for p in (a, b)])).max())
-    if largest > MAX_OFFSET_PER_M:
-        log.warning("depth correction refused: an offset of %.3f /m is no sensor's pattern", largest)
+    largest = float(np.abs(np.concatenate([corr.log_scale_N(p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]) for p in (a, b)])).max())
+    if largest > MAX_LOG_SCALE:
+        log.warning("depth correction refused: a log scale of %.3f is no sensor's pattern", largest)
         return None
     fit = DepthFit(corr, len(r), before, _robust_sigma(r))
     log.info("depth correction: %s", fit)

@@ -9,7 +9,7 @@ from aceslam.config import HeadConfig
 from aceslam.io.depth_correction import DepthCorrection
 from aceslam.reloc.heads import build_head
 
-SENSOR = DepthCorrection((0.01, -0.01, 0.04, 0.03, -0.02))  # what the sensor adds to the inverse depth, 1/m
+SENSOR = DepthCorrection((0.02, -0.02, 0.1, 0.08, -0.05))  # the sensor's log depth scale over the image
 UNDO = DepthCorrection(tuple(-c for c in SENSOR.coeffs))
 
 

@@ -1,4 +1,4 @@
-"""The depth correction: points move along their rays, and a map records it as numbers."""
+"""The depth correction: points move along their rays by a scale, and a map records it as numbers."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ import torch
 from aceslam.errors import InputError
 from aceslam.io.depth_correction import STATS_PREFIX, TERMS, DepthCorrection
 
-PATTERN = DepthCorrection((0.01, -0.01, 0.04, 0.03, -0.02))
+PATTERN = DepthCorrection((0.02, -0.02, 0.1, 0.08, -0.05))
 
 
 def _points(n: int = 200, seed: int = 0) -> np.ndarray:
@@ -16,13 +16,13 @@ def _points(n: int = 200, seed: int = 0) -> np.ndarray:
     return np.column_stack([xy * z[:, None], z])
 
 
-def test_points_move_along_their_rays_by_the_inverse_depth_offset():
+def test_points_move_along_their_rays_by_the_depth_scale():
     p = _points()
     q = PATTERN.apply(p)
     x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
     assert np.allclose(q[:, 0] / q[:, 2], x) and np.allclose(q[:, 1] / q[:, 2], y)  # same pixel
-    assert np.allclose(1 / q[:, 2] - 1 / p[:, 2], 0.01 * x - 0.01 * y + 0.04 * x * x + 0.03 * x * y - 0.02 * y * y)
-    assert np.allclose(DepthCorrection(tuple(-c for c in PATTERN.coeffs)).apply(q), p)  # the offset is additive
+    assert np.allclose(np.log(q[:, 2] / p[:, 2]), 0.02 * x - 0.02 * y + 0.1 * x * x + 0.08 * x * y - 0.05 * y * y)
+    assert np.allclose(DepthCorrection(tuple(-c for c in PATTERN.coeffs)).apply(q), p)  # corrections compose by adding
 
 
 def test_torch_points_keep_their_type_and_match_numpy():

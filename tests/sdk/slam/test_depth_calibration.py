@@ -4,12 +4,12 @@ import numpy as np
 
 from aceslam.geometry import rotation_exp
 from aceslam.io.depth_correction import DepthCorrection
-from aceslam.slam.depth_calibration import MAX_OFFSET_PER_M, fit_depth_correction
+from aceslam.slam.depth_calibration import MAX_LOG_SCALE, fit_depth_correction
 
 
 def _views(pattern: DepthCorrection, n_views: int = 8, seed: int = 0):
-    """Matches of a room's points between consecutive views, each view's depth with ``pattern``
-    added to its inverse depth and a little noise; the true ``world_from_cam`` poses."""
+    """Matches of a room's points between consecutive views, each view's depth scaled by
+    ``pattern``, with a little inverse-depth noise; the true ``world_from_cam`` poses."""
     rng = np.random.default_rng(seed)
     world = rng.uniform([-3, -2, 1], [3, 2, 6], (3000, 3))
     poses = []
@@ -34,23 +34,23 @@ def _views(pattern: DepthCorrection, n_views: int = 8, seed: int = 0):
 
 
 def test_the_pattern_is_recovered_from_matches_at_known_poses():
-    pattern = DepthCorrection((0.01, -0.01, 0.04, 0.03, -0.02))
+    pattern = DepthCorrection((0.02, -0.02, 0.1, 0.08, -0.05))
     matches, poses = _views(pattern)
     fit = fit_depth_correction(matches, poses, threshold_m=0.3, min_residuals=1000)
     assert fit is not None and fit.residuals > 1000
-    assert np.allclose(fit.correction.coeffs, [-c for c in pattern.coeffs], atol=0.004), fit.correction
+    assert np.allclose(fit.correction.coeffs, [-c for c in pattern.coeffs], atol=0.01), fit.correction
     assert fit.sigma_after_per_m < fit.sigma_before_per_m
 
 
 def test_depth_without_a_pattern_fits_none_to_speak_of():
     matches, poses = _views(DepthCorrection((0.0,) * 5))
     fit = fit_depth_correction(matches, poses, threshold_m=0.3, min_residuals=1000)
-    assert fit is not None and np.abs(fit.correction.coeffs).max() < 0.004, fit.correction
+    assert fit is not None and np.abs(fit.correction.coeffs).max() < 0.01, fit.correction
 
 
 def test_too_few_matches_or_an_implausible_pattern_fit_nothing():
-    matches, poses = _views(DepthCorrection((0.01, 0.0, 0.0, 0.0, 0.0)))
+    matches, poses = _views(DepthCorrection((0.05, 0.0, 0.0, 0.0, 0.0)))
     assert fit_depth_correction(matches, poses, threshold_m=0.3, min_residuals=10**7) is None
-    huge = DepthCorrection((0.0, 0.0, 3 * MAX_OFFSET_PER_M / 0.36, 0.0, 0.0))  # 3× the limit at the image's side
+    huge = DepthCorrection((0.0, 0.0, 2 * MAX_LOG_SCALE / 0.36, 0.0, 0.0))  # twice the limit at the image's side
     matches, poses = _views(huge)
     assert fit_depth_correction(matches, poses, threshold_m=1.0, min_residuals=1000) is None
