@@ -241,7 +241,7 @@ class BackendConfig:
     edge_depth_baseline_m: float = 0.3  # that refinement's inverse-depth term, as a stereo baseline, metres (0 = none)
     edge_exact_depth_per_m: float = 0.001  # views whose inverse depths agree this well (robust sigma, 1/m) keep the 3D–3D fit
     depth_calibration_rounds: int = 0  # fit the depth's fixed pattern on the edges' matches, correct, re-solve (0 = off; tried 3)
-    depth_calibration_threshold_m: float = 0.08  # that fit's matches: within this in 3D at the solved poses, m
+    depth_calibration_threshold_m: float = 0.05  # that fit's matches: within this in 3D at the solved poses, m
     depth_calibration_min_points: int = 2000  # and needs this many match directions (else depth as measured)
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
     sigma_rot_deg: float = 0.5  # an edge's rotation noise, degrees

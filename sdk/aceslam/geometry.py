@@ -270,12 +270,17 @@ def reprojection_refine(
     return T
 
 
+def inverse_depth_residuals(R, t, a_N3: np.ndarray, b_N3: np.ndarray) -> np.ndarray:
+    """Each matched point's inverse depth carried into the other camera minus the inverse depth
+    that camera measured there (1/m), ``a`` into ``b`` then ``b`` into ``a``, ``(2N,)``; ``R``, ``t``:
+    ``b_from_a``'s rotation ``(3, 3)`` and translation ``(3,)``, or one per match ``(N, 3, 3)`` / ``(N, 3)``."""
+    X = (R @ a_N3[..., None])[..., 0] + t
+    Y = (np.swapaxes(R, -1, -2) @ (b_N3 - t)[..., None])[..., 0]
+    return np.concatenate([1 / X[:, 2] - 1 / b_N3[:, 2], 1 / Y[:, 2] - 1 / a_N3[:, 2]])
+
+
 def inverse_depth_spread(b_from_a_44: np.ndarray, a_N3: np.ndarray, b_N3: np.ndarray) -> float:
     """How well two RGB-D views' depths agree under ``b_from_a``: 1.4826 × the median absolute
-    difference (a robust sigma, 1/m) between each point's inverse depth carried into the other
-    camera and the inverse depth that camera measured there, both ways; points ``(N, 3)`` metres."""
-    R, t = b_from_a_44[:3, :3], b_from_a_44[:3, 3]
-    X = a_N3 @ R.T + t
-    Y = (b_N3 - t) @ R
-    diff = np.concatenate([1 / X[:, 2] - 1 / b_N3[:, 2], 1 / Y[:, 2] - 1 / a_N3[:, 2]])
+    :func:`inverse_depth_residuals` (a robust sigma, 1/m); points ``(N, 3)`` metres."""
+    diff = inverse_depth_residuals(b_from_a_44[:3, :3], b_from_a_44[:3, 3], a_N3, b_N3)
     return float(1.4826 * np.median(np.abs(diff[np.isfinite(diff)])))

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aceslam.geometry import inverse_depth_residuals
 from aceslam.io.depth_correction import TERMS, DepthCorrection
 
 log = logging.getLogger(__name__)
@@ -65,10 +66,7 @@ def _stacked(matches: list[EdgeMatches], poses_K44: list[np.ndarray], threshold_
 def _residuals(coeffs: np.ndarray, a: np.ndarray, b: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Inverse-depth disagreement (1/m) of each match both ways under the correction ``coeffs``."""
     corr = DepthCorrection(tuple(float(v) for v in coeffs))
-    a, b = corr.apply(a), corr.apply(b)
-    X = np.einsum("nij,nj->ni", R, a) + t  # j's point in i's camera
-    Y = np.einsum("nji,nj->ni", R, b - t)  # i's point in j's camera
-    return np.concatenate([1 / X[:, 2] - 1 / b[:, 2], 1 / Y[:, 2] - 1 / a[:, 2]])
+    return inverse_depth_residuals(R, t, corr.apply(a), corr.apply(b))
 
 
 def _robust_sigma(r: np.ndarray) -> float:
