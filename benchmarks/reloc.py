@@ -39,7 +39,7 @@ from keypoint_map import KeypointBaseline  # noqa: E402
 from overrides import parse_overrides  # noqa: E402
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-SCENES = ("synthetic-static", "synthetic-dynamic", "tum_fr1_rpy", "bonn_crowd_head")
+SCENES = ("synthetic-static", "synthetic-dynamic", "synthetic-crowd", "tum_fr1_rpy", "bonn_crowd_head")
 
 
 def make_sequence(name: str, max_frames: int | None, seed: int, gt_depth_sync: bool = False):
@@ -49,6 +49,8 @@ def make_sequence(name: str, max_frames: int | None, seed: int, gt_depth_sync: b
         return SyntheticSequence(preset("demo", num_frames=n, seed=7 + seed))
     if name == "synthetic-dynamic":
         return SyntheticSequence(preset("dynamic", num_frames=n, seed=8 + seed))
+    if name == "synthetic-crowd":  # 7 people crossing close in front of a slow camera
+        return SyntheticSequence(preset("crowd", num_frames=n, seed=9 + seed))
     if gt_depth_sync:
         from gt_depth_sync import GroundTruthSyncedDepth
 

@@ -38,6 +38,7 @@ def sequences(max_frames: int | None, names: list[str]):
     makers = {
         "synthetic-static": lambda: SyntheticSequence(preset("demo", num_frames=n, seed=7)),
         "synthetic-dynamic": lambda: SyntheticSequence(preset("dynamic", num_frames=n, seed=8)),
+        "synthetic-crowd": lambda: SyntheticSequence(preset("crowd", num_frames=n, seed=9)),  # people fill the view
         "tum_fr1_rpy": lambda: TumSequence(SHARED / "tum_fr1_rpy", max_frames=max_frames),
         "bonn_crowd_head": lambda: TumSequence(SHARED / "bonn_crowd_head", max_frames=max_frames),
     }

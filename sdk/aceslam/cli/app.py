@@ -175,7 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
         "write the outputs of `aceslam run` into OUT.",
     )
     _slam_args(demo, "output folder; the rendered frames go to DIR/<scene name>", DEMO_OUT)
-    demo.add_argument("--scene", default="demo", help="synthetic scene preset: demo, dynamic, sweep")
+    demo.add_argument(
+        "--scene", default="demo", help="synthetic scene preset: demo, dynamic, crowd (people filling the view), sweep"
+    )
     demo.add_argument(
         "--keep-frames",
         action=argparse.BooleanOptionalAction,

@@ -62,7 +62,7 @@ def _render(n: int, w: int, h: int, f: float, views_N44: np.ndarray | None = Non
         frames = [seq.frame(i) for i in range(n)]
         rgb, depth = np.stack([x.rgb_HW3 for x in frames]), np.stack([x.depth_HW for x in frames])
     else:
-        rendered = [seq._render(T, None) for T in views_N44]
+        rendered = [seq._render(T, []) for T in views_N44]
         rgb, depth, poses = np.stack([r[0] for r in rendered]), np.stack([r[1] for r in rendered]), views_N44
     assert np.all(depth > 0.1) and depth.max() < 9.0  # a closed room: depth everywhere
     return Scene(seq, rgb, depth, poses, seq.intrinsics)

@@ -10,6 +10,7 @@ from aceslam.errors import ConfigError, InputError
 from aceslam.geometry import rotation_angle_deg
 from aceslam.io.camera import RGBDFrame
 from aceslam.io.synthetic import CLEARANCE_M, SyntheticConfig, SyntheticSequence, preset
+from aceslam.io.synthetic.scene import _overlap, lane_box, walker_box
 
 TRAJS = ("orbit", "sweep", "random")
 
@@ -146,6 +147,61 @@ def test_moving_object_only_occludes_the_static_scene():
     assert np.mean(areas > 0.01) > 0.3 and areas.max() > 0.1  # often seen, sometimes large
     centres = np.array([dyn.moving_box(i).centre_3 for i in range(len(dyn))])
     assert np.ptp(centres[:, [0, 2]], axis=0).max() > 1.0  # it walks across the room
+
+
+def small_crowd(walkers: int, **kw) -> SyntheticSequence:
+    """The crowd preset at 80×60 with coarse textures (fast to render)."""
+    return SyntheticSequence(preset("crowd", walkers=walkers, width=80, height=60, fx=65.625, fy=65.625, texel_m=0.02, **kw))
+
+
+def test_crowd_walkers_cross_the_view_once_and_keep_clear():
+    for seed in range(3):
+        seq = small_crowd(6, seed=seed)
+        c = seq.ground_truth.positions_F3
+        assert len(seq._walkers) == 6 and seq.name.endswith(f"-crowd6-s{seed}")
+        counts = np.array([len(seq.moving_boxes(i)) for i in range(len(seq))])
+        assert counts.max() >= 3  # several people at once
+        for i in range(len(seq)):
+            assert all(b.distance_to(c[i : i + 1])[0] >= CLEARANCE_M for b in seq.moving_boxes(i))
+        for walk in seq._walkers:  # one crossing: present over one contiguous span of frames
+            present = np.flatnonzero([walker_box(walk, float(t)) is not None for t in seq.timestamps_F])
+            assert 0 < len(present) < len(seq) and np.all(np.diff(present) == 1)
+        # static objects keep out of every lane
+        assert all(not _overlap(o, lane_box(w)) for o in seq.objects for w in seq._walkers)
+
+
+def test_crowd_people_occlude_only_where_they_are_and_keep_their_texture():
+    crowd = small_crowd(6)
+    shares = []
+    for i in range(0, len(crowd), 15):
+        f = crowd.frame(i)
+        _, empty = crowd._render(crowd.ground_truth.world_from_cam_F44[i], [None] * len(crowd._movers(i)))
+        changed = f.depth_HW < empty - 1e-4
+        p, _ = unproject_world(crowd, i, np.where(changed, f.depth_HW, 0))
+        boxes = crowd.moving_boxes(i)
+        assert len(p) == 0 or np.all(np.min([b.distance_to(p) for b in boxes], axis=0) < 1e-3)
+        shares.append(changed.mean())
+    assert np.mean(shares) > 0.2 and max(shares) > 0.5  # the view is often half people
+    # each walker looks the same whether or not the others are there (its own texture slot)
+    checked = 0
+    for i in range(0, len(crowd), 20):
+        slots, pose = crowd._movers(i), crowd.ground_truth.world_from_cam_F44[i]
+        rgb_all, depth_all = crowd._render(pose, slots)
+        for k in [n for n, b in enumerate(slots) if b is not None]:
+            rgb_alone, depth_alone = crowd._render(pose, [b if n == k else None for n, b in enumerate(slots)])
+            p, mask = unproject_world(crowd, i, depth_alone)
+            on_k = np.zeros_like(mask)
+            on_k[mask] = slots[k].distance_to(p) < 1e-3
+            same = on_k & (np.abs(depth_all - depth_alone) < 1e-6)
+            if same.sum() > 20:
+                assert np.array_equal(rgb_all[same], rgb_alone[same])
+                checked += 1
+    assert checked >= 5
+
+
+def test_crowd_config_is_checked():
+    with pytest.raises(ConfigError, match="walkers"):
+        SyntheticConfig(walkers=-1)
 
 
 def test_sensor_options():

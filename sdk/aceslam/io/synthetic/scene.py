@@ -1,4 +1,4 @@
-"""The world of a synthetic sequence: boxes and their textured faces, object placement, the person's lane.
+"""The world of a synthetic sequence: boxes and their textured faces, object placement, the people's lanes.
 
 World frame: metres, y up, floor at y = 0 (see :mod:`aceslam.io.synthetic`). A face is
 ``(origin_3, u_3, v_3, normal_3, size_u, size_v)``; texture coordinates are affine in the world
@@ -13,7 +13,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from aceslam.io.camera import Intrinsics
-from aceslam.io.synthetic.config import CLEARANCE_M, LEVELS, PERSON_HALF_3, RNG_OBJECTS, RNG_PERSON, SyntheticConfig
+from aceslam.io.synthetic.config import (
+    CLEARANCE_M,
+    LEVELS,
+    PERSON_HALF_3,
+    RNG_OBJECTS,
+    RNG_PERSON,
+    RNG_WALKERS,
+    SyntheticConfig,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -104,6 +112,54 @@ def person_path(cfg: SyntheticConfig, t: np.ndarray, poses: np.ndarray, K: Intri
     elif cfg.moving_object and best_score > 0.35:
         logger.warning("synthetic: moving object visible in only %.0f%% of frames", 100 * (0.6 - best_score))
     return best
+
+
+def walker_paths(cfg: SyntheticConfig, t: np.ndarray, poses: np.ndarray) -> list[tuple]:
+    """``cfg.walkers`` crossings ``(A_3, B_3, t_start_s, duration_s)``: walker ``k`` walks once
+    from A to B across the camera's view, passing 0.8–1.8 m ahead of the camera at a frame spread
+    over the sequence, at 0.8–1.4 m/s, and is gone before and after; never within ``CLEARANCE_M``
+    of the camera (lanes that would be are redrawn, 100 tries)."""
+    rng = np.random.default_rng([cfg.seed, RNG_WALKERS])
+    lim = np.array([cfg.room_size_m[0], cfg.room_size_m[2]]) / 2 - PERSON_HALF_3[0] - 0.05
+    walks: list[tuple] = []
+    for k in range(cfg.walkers):
+        for _ in range(100):
+            f = int(np.clip((k + rng.uniform(0.2, 0.8)) / cfg.walkers * len(poses), 0, len(poses) - 1))
+            ahead = poses[f, [0, 2], 2] / max(np.linalg.norm(poses[f, [0, 2], 2]), 1e-6)
+            mid = poses[f, [0, 2], 3] + rng.uniform(0.8, 1.8) * ahead
+            if np.any(np.abs(mid) > lim - 0.3):
+                continue
+            across = np.array([-ahead[1], ahead[0]]) * rng.choice([-1.0, 1.0])
+            half = min(float(np.min((lim - np.abs(mid)) / np.maximum(np.abs(across), 1e-6))), rng.uniform(1.0, 1.8))
+            A, B = (np.array([m[0], 0.0, m[1]]) for m in (mid - half * across, mid + half * across))
+            duration = 2 * half / rng.uniform(0.8, 1.4)
+            walk = (A, B, float(t[f]) - duration / 2, duration)
+            boxes = [(i, b) for i in range(len(t)) if (b := walker_box(walk, float(t[i]))) is not None]
+            if all(b.distance_to(poses[i : i + 1, :3, 3])[0] >= CLEARANCE_M for i, b in boxes):
+                walks.append(walk)
+                break
+        else:
+            logger.warning("synthetic: no clear lane for walker %d; it is left out", k)
+    return walks
+
+
+def walker_box(walk, t: float) -> Box | None:
+    """Where walker ``walk`` (:func:`walker_paths`) is at time ``t``, or None outside its crossing."""
+    s = (t - walk[2]) / walk[3]
+    return walker_at(walk, s) if 0.0 <= s <= 1.0 else None
+
+
+def walker_at(walk, s: float) -> Box:
+    """Walker ``walk``'s box at the share ``s`` (0–1) of its crossing from A to B."""
+    A, B = walk[:2]
+    return Box(tuple(A + s * (B - A) + [0.0, PERSON_HALF_3[1], 0.0]), PERSON_HALF_3, float(np.arctan2(*(B - A)[[0, 2]])))
+
+
+def lane_box(path) -> Box:
+    """The whole lane ``A → B`` a person walks (with 10 cm to spare): static objects keep out of it."""
+    A, B = path[:2]
+    half = (PERSON_HALF_3[0] + 0.1, PERSON_HALF_3[1], float(np.linalg.norm(B - A)) / 2 + PERSON_HALF_3[2] + 0.1)
+    return Box(tuple((A + B) / 2 + [0, PERSON_HALF_3[1], 0]), half, float(np.arctan2(*(B - A)[[0, 2]])))
 
 
 def _person_centres(path, t_F) -> np.ndarray:

@@ -13,9 +13,20 @@ from aceslam.errors import InputError
 from aceslam.io.camera import Intrinsics, RGBDFrame
 from aceslam.io.sequence import RGBDSequence
 from aceslam.io.synthetic.camera_paths import camera_poses
-from aceslam.io.synthetic.config import LEVELS, PERSON_HALF_3, RNG_NOISE, SyntheticConfig
+from aceslam.io.synthetic.config import LEVELS, RNG_NOISE, SyntheticConfig
 from aceslam.io.synthetic.raycast import cast_box, cast_room, image_rect
-from aceslam.io.synthetic.scene import Box, box_faces, face_coefs, person_box, person_path, place_objects
+from aceslam.io.synthetic.scene import (
+    Box,
+    box_faces,
+    face_coefs,
+    lane_box,
+    person_box,
+    person_path,
+    place_objects,
+    walker_at,
+    walker_box,
+    walker_paths,
+)
 from aceslam.io.synthetic.textures import scene_atlas
 from aceslam.io.trajectory import Trajectory
 
@@ -27,22 +38,24 @@ class SyntheticSequence(RGBDSequence):
 
     ``frame(i)`` renders on demand. Textures are generated on the first frame and kept (~27 MB at
     4 mm texels); nothing else big is cached. ``objects``: the static boxes; ``moving_box(i)``: the
-    walking person at frame ``i`` or None. The static layout ignores ``moving_object``, so the
-    static and dynamic configs of one seed render the same images except where the person is.
+    walking person at frame ``i`` or None; ``moving_boxes(i)``: every person there (the walkers
+    too). The static layout ignores ``moving_object``, so the static and dynamic configs of one seed
+    render the same images except where the person is (``walkers`` > 0 keeps objects out of their
+    lanes as well: another layout).
     """
 
     def __init__(self, config: SyntheticConfig | None = None) -> None:
         self.config = cfg = config if config is not None else SyntheticConfig()
-        self.name = f"synthetic-{cfg.trajectory}{'-dyn' if cfg.moving_object else ''}-s{cfg.seed}"
+        crowd = f"-crowd{cfg.walkers}" if cfg.walkers else ""
+        self.name = f"synthetic-{cfg.trajectory}{'-dyn' if cfg.moving_object else ''}{crowd}-s{cfg.seed}"
         self._K = Intrinsics(cfg.width, cfg.height, cfg.fx, cfg.fy, (cfg.width - 1) / 2, (cfg.height - 1) / 2)
         self._t = np.arange(cfg.num_frames) / cfg.fps
         self._poses = camera_poses(cfg, self._t)
         self._path = person_path(cfg, self._t, self._poses, self._K)
-        keep_out = []  # the person's whole lane, whether or not the person is shown
-        if self._path is not None:
-            A, B = self._path[:2]
-            half = (PERSON_HALF_3[0] + 0.1, PERSON_HALF_3[1], float(np.linalg.norm(B - A)) / 2 + PERSON_HALF_3[2] + 0.1)
-            keep_out = [Box(tuple((A + B) / 2 + [0, PERSON_HALF_3[1], 0]), half, person_box(self._path, 0).yaw)]
+        self._walkers = walker_paths(cfg, self._t, self._poses)
+        # the person's whole lane, whether or not the person is shown, and the walkers'
+        lanes = ([self._path] if self._path is not None else []) + self._walkers
+        keep_out = [lane_box(p) for p in lanes]
         self.objects: tuple[Box, ...] = tuple(place_objects(cfg, self._poses[:, :3, 3], keep_out))
         room = Box((0.0, cfg.room_size_m[1] / 2, 0.0), tuple(np.divide(cfg.room_size_m, 2)))
         self._faces = box_faces(room, inward=True) + [f for b in self.objects for f in box_faces(b, False)]
@@ -70,12 +83,21 @@ class SyntheticSequence(RGBDSequence):
             return None
         return person_box(self._path, float(self._t[i]))
 
+    def moving_boxes(self, i: int) -> list[Box]:
+        """Every person at frame ``i`` (world boxes): :meth:`moving_box`'s, then the walkers'."""
+        return [b for b in self._movers(i) if b is not None]
+
+    def _movers(self, i: int) -> list[Box | None]:
+        """One slot per person the texture atlas holds (the person's lane, then each walker), None where absent."""
+        slots = [self.moving_box(i)] if self._path is not None else []
+        return slots + [walker_box(w, float(self._t[i])) for w in self._walkers]
+
     def frame(self, i: int) -> RGBDFrame:
         """Frame ``i``: ``rgb_HW3`` uint8 RGB, ``depth_HW`` float32 camera-z metres (0 invalid)."""
         if not 0 <= i < len(self._t):
             raise InputError(f"frame index {i} out of range [0, {len(self._t)})")
         cfg = self.config
-        rgb, depth = self._render(self._poses[i], self.moving_box(i))
+        rgb, depth = self._render(self._poses[i], self._movers(i))
         if cfg.depth_noise_m > 0:
             noise = np.random.default_rng([cfg.seed, RNG_NOISE, i]).standard_normal(depth.shape, np.float32)
             depth = np.maximum(depth + noise * np.float32(cfg.depth_noise_m) * depth**2, 0)
@@ -94,6 +116,7 @@ class SyntheticSequence(RGBDSequence):
             if self._atlas is None:
                 t0 = time.perf_counter()
                 person = box_faces(person_box(self._path, 0), False) if self._path else []
+                person += [f for w in self._walkers for f in box_faces(walker_at(w, 0.0), False)]
                 self._atlas = scene_atlas(self.config, self._faces, len(self.objects), person)
                 logger.debug(
                     "synthetic textures: %d faces, %.1f MB, %.2f s",
@@ -103,19 +126,27 @@ class SyntheticSequence(RGBDSequence):
                 )
             return self._atlas
 
-    def _render(self, T: np.ndarray, mover: Box | None) -> tuple[np.ndarray, np.ndarray]:
-        """Ray cast the view of ``world_from_cam`` ``T``: ``(rgb_HW3 uint8, depth_HW float32 m)``."""
+    def _render(self, T: np.ndarray, movers: list[Box | None]) -> tuple[np.ndarray, np.ndarray]:
+        """Ray cast the view of ``world_from_cam`` ``T``: ``(rgb_HW3 uint8, depth_HW float32 m)``;
+        ``movers``: the people's slots of :meth:`_movers` (each keeps its own texture)."""
         atlas, table = self._textures()
         K, R, o = self._K, T[:3, :3], T[:3, 3]
         Rf = R.astype(np.float32)
         d = [Rf[k, 0] * self._ru[None, :] + (Rf[k, 1] * self._rv[:, None] + Rf[k, 2]) for k in range(3)]
         t, fid = cast_room(o, d, self.config.room_size_m)
-        boxes, coefs = list(self.objects), self._coefs
-        if mover is not None:
-            boxes.append(mover)
-            coefs = np.concatenate([coefs, face_coefs(box_faces(mover, False), self.config.texel_m)])
+        boxes: list[Box | None] = [*self.objects, *movers]
+        coefs = self._coefs
+        if any(m is not None for m in movers):
+            slot_rows = 6 * LEVELS  # an absent person's slot keeps its rows, so the others' face ids hold
+            coefs = np.concatenate(
+                [coefs]
+                + [
+                    np.zeros((slot_rows, 8), np.float32) if m is None else face_coefs(box_faces(m, False), self.config.texel_m)
+                    for m in movers
+                ]
+            )
         for b, box in enumerate(boxes):
-            if (rect := image_rect(box, R, o, K)) is not None:
+            if box is not None and (rect := image_rect(box, R, o, K)) is not None:
                 cast_box(box, 6 + 6 * b, o, d, t, fid, rect)
         p = [np.float32(o[k]) + t * d[k] for k in range(3)]  # world hit points
         z1 = np.float32(1.2 * K.fx * self.config.texel_m)  # depth where a pixel covers 1.2 texels
