@@ -152,14 +152,19 @@ def walker_box(walk, t: float) -> Box | None:
 def walker_at(walk, s: float) -> Box:
     """Walker ``walk``'s box at the share ``s`` (0–1) of its crossing from A to B."""
     A, B = walk[:2]
-    return Box(tuple(A + s * (B - A) + [0.0, PERSON_HALF_3[1], 0.0]), PERSON_HALF_3, float(np.arctan2(*(B - A)[[0, 2]])))
+    return Box(tuple(A + s * (B - A) + [0.0, PERSON_HALF_3[1], 0.0]), PERSON_HALF_3, _lane_yaw(A, B))
+
+
+def _lane_yaw(A_3: np.ndarray, B_3: np.ndarray) -> float:
+    """Yaw (radians about +y) of a person walking from A to B: shoulders across the lane."""
+    return float(np.arctan2(*(B_3 - A_3)[[0, 2]]))
 
 
 def lane_box(path) -> Box:
     """The whole lane ``A → B`` a person walks (with 10 cm to spare): static objects keep out of it."""
     A, B = path[:2]
     half = (PERSON_HALF_3[0] + 0.1, PERSON_HALF_3[1], float(np.linalg.norm(B - A)) / 2 + PERSON_HALF_3[2] + 0.1)
-    return Box(tuple((A + B) / 2 + [0, PERSON_HALF_3[1], 0]), half, float(np.arctan2(*(B - A)[[0, 2]])))
+    return Box(tuple((A + B) / 2 + [0, PERSON_HALF_3[1], 0]), half, _lane_yaw(A, B))
 
 
 def _person_centres(path, t_F) -> np.ndarray:
@@ -171,7 +176,7 @@ def _person_centres(path, t_F) -> np.ndarray:
 
 def person_box(path, t: float) -> Box:
     A, B = path[:2]
-    return Box(tuple(_person_centres(path, [t])[0]), PERSON_HALF_3, float(np.arctan2(*(B - A)[[0, 2]])))
+    return Box(tuple(_person_centres(path, [t])[0]), PERSON_HALF_3, _lane_yaw(A, B))
 
 
 def _random_box(rng, room) -> Box:
