@@ -250,3 +250,10 @@ def test_holdout_frames_stay_out_of_slam_and_relocalize_against_the_map(small_tu
 def test_holdout_every_below_two_is_refused_before_any_work(small_tum, tmp_path, capsys):
     code, _, err = _run_cli(["run", "--tum", str(small_tum), "--out", str(tmp_path / "o"), "--holdout-every", "1"], capsys)
     assert code == 2 and "--holdout-every" in err and not (tmp_path / "o").exists()
+
+
+def test_demo_unknown_scene_is_a_clean_error(tmp_path, capsys):
+    assert main(["demo", "--scene", "mob", "--max-frames", "3", "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "'crowd'" in err and "Traceback" not in err
+    assert not any(tmp_path.iterdir())  # nothing rendered
