@@ -3,9 +3,9 @@
 Runs the synthetic static and dynamic scenes and ../shared/data/{tum_fr1_rpy,bonn_crowd_head}
 (skipping what is absent), in both modes and with both heads, plus Open3D's frame-to-frame RGB-D
 odometry (hybrid term) on the same sequences when open3d is installed (``pip install
-'aceslam[bench]'``; needs libusb-1.0). Prints one table and writes JSON.
+'aceslam[bench]'``; needs libusb-1.0). Prints one table; ``--json FILE`` also writes its rows.
 
-    python benchmarks/slam.py [--modes realtime offline] [--heads trimlp hommlp] [--max-frames N] [--seeds N]
+    python benchmarks/slam.py [--modes realtime offline] [--heads trimlp hommlp] [--max-frames N] [--seeds N] [--json FILE]
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ def main() -> None:
     ap.add_argument("--no-peer", action="store_true")
     ap.add_argument("--seed", type=int, default=0, help="first SLAM seed")
     ap.add_argument("--seeds", type=int, default=1, help="runs per row (seeds seed..seed+N-1); numbers are means")
-    ap.add_argument("--json", type=Path, default=Path("benchmarks/results/slam.json"))
+    ap.add_argument("--json", type=Path, default=None, help="also write the rows here (as reloc.py: nothing by default)")
     ap.add_argument(
         "--set", nargs="*", default=[], metavar="SECTION.FIELD=VALUE", help="config overrides, e.g. flow.enabled=false"
     )
@@ -201,6 +201,8 @@ def main() -> None:
     for r in rows:
         one = ("frames_pct", "posed_pct", "map_kb", "latency_p50_ms", "latency_p95_ms", "map_steps_per_s")
         print("| " + " | ".join(fmt(r.get(c), 1 if c in one else 3) for c in cols) + " |")
+    if args.json is None:
+        return
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"hardware": hw, "rows": rows}, indent=2) + "\n")
 

@@ -118,7 +118,7 @@ def test_multiplexing_bounds_maps_per_replica_and_routes_to_holders(ray_env, ray
     time.sleep(1.0)  # the replicas push what they hold to the routers every 0.1 s
     before = ray_serve.replica_stats()
     # only this test's maps: a replica no query here reached still holds an earlier test's (maybe deleted) map
-    held = [m.partition(":")[2] for s in before for m in s["maps"] if m.partition(":")[2] in ids]
+    held = [map_id for s in before for m in s["maps"] if (map_id := m.partition(":")[2]) in ids]
     assert len(held) >= MAPS_PER_REPLICA  # a replica that saw >= 3 of the 6 maps holds its last 2
     metrics0 = ray_env.client.get("/metrics").text
     for map_id in held * 4:
