@@ -12,7 +12,8 @@ graph), the first keyframe fixed, and moves the keyframes to the solution.
 
 Edges are computed once per pair and kept (:meth:`PoseGraphBackend.cached_edge`): the live graph
 of :mod:`aceslam.slam.drift` builds them while the stream runs, and the graph after the last frame
-adds only the pairs it has not tried.
+adds only the pairs it has not tried. A live graph that takes the 3D–3D fits alone (real time) leaves
+their refinement on pixels to the graph after the last frame, from the kept matches.
 
 GTSAM rather than pypose (docs/design.md#backend): a maintained factor-graph library whose
 ``Pose3`` graph with robust noise models is exactly this problem, solved in milliseconds for a
@@ -92,22 +93,27 @@ class PoseGraphBackend:
             min_inliers=config.min_inliers,
             min_inlier_ratio=config.min_inlier_ratio,
         )
-        # every pair tried, its edge or None: keyframes are only appended, so an index names one
-        # keyframe for the whole run, and the graph after the last frame reuses the live graph's edges
+        # every pair tried, its 3D–3D edge or None, and the refined edges asked for: keyframes are
+        # only appended, so an index names one keyframe for the whole run, and the graph after the
+        # last frame reuses the live graph's edges
         self._edges: dict[tuple[int, int], Edge | None] = {}
+        self._refined: dict[tuple[int, int], Edge] = {}
 
-    def edge(self, keyframes: list[Keyframe], i: int, j: int) -> Edge | None:
-        """The relative pose of keyframes ``i`` and ``j`` from their keypoint matches, or None."""
-        rel = self._matched(keyframes[i], keyframes[j])
+    def edge(self, keyframes: list[Keyframe], i: int, j: int, refine: bool = True) -> Edge | None:
+        """The relative pose of keyframes ``i`` and ``j`` from their keypoint matches, or None;
+        ``refine``: on the reprojection error (else the 3D–3D fit)."""
+        rel = self._matched(keyframes[i], keyframes[j], refine)
         return None if rel is None else Edge(i, j, *rel)
 
-    def relative(self, older: Keyframe, newer: Keyframe) -> tuple[np.ndarray, int] | None:
+    def relative(self, older: Keyframe, newer: Keyframe, refine: bool = True) -> tuple[np.ndarray, int] | None:
         """``older_from_newer`` (4×4, metres) and its inlier count from the two frames' static
-        tracking-keypoint matches (3D–3D), or None when too few agree."""
-        rel = self._matched(older, newer)
+        tracking-keypoint matches (3D–3D; ``refine``: then on their reprojection error), or None when too few agree."""
+        rel = self._matched(older, newer, refine)
         return None if rel is None else (rel[0], rel[1])
 
-    def _matched(self, older: Keyframe, newer: Keyframe) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
+    def _matched(
+        self, older: Keyframe, newer: Keyframe, refine: bool
+    ) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
         """:meth:`relative`, with the matched points of ``newer`` and ``older`` (float64, ``(M, 3)``)."""
         kp_i, kp_j = _static_keypoints(older), _static_keypoints(newer)
         if kp_i is None or kp_j is None:
@@ -121,7 +127,8 @@ class PoseGraphBackend:
         if not r.success:
             return None
         pj, pi = pts_j.double().cpu().numpy(), pts_i.double().cpu().numpy()
-        return self._reprojection_refined(r.world_from_cam, pj, pi), r.inliers, pj, pi
+        i_from_j = self._reprojection_refined(r.world_from_cam, pj, pi) if refine else r.world_from_cam
+        return i_from_j, r.inliers, pj, pi
 
     def _reprojection_refined(self, i_from_j: np.ndarray, pj: np.ndarray, pi: np.ndarray) -> np.ndarray:
         """``i_from_j`` refined on the reprojection error of its 3D inliers (docs/design.md#backend.edge_refine_iterations):
@@ -164,11 +171,20 @@ class PoseGraphBackend:
             near = near[np.linspace(0, len(near) - 1, n_loop).round().astype(int)]
         return pairs + [(int(i), j, True) for i in near]
 
-    def cached_edge(self, keyframes: list[Keyframe], i: int, j: int) -> Edge | None:
-        """:meth:`edge`, computed once per pair."""
-        if (i, j) not in self._edges:
-            self._edges[(i, j)] = self.edge(keyframes, i, j)
-        return self._edges[(i, j)]
+    def cached_edge(self, keyframes: list[Keyframe], i: int, j: int, refine: bool = True) -> Edge | None:
+        """:meth:`edge`, its matches fitted once per pair and refined once when asked."""
+        key = (i, j)
+        if key not in self._edges:
+            self._edges[key] = self.edge(keyframes, i, j, refine=False)
+        raw = self._edges[key]
+        if not refine or raw is None:
+            return raw
+        if key not in self._refined:
+            assert raw.points_j_M3 is not None and raw.points_i_M3 is not None  # every fitted edge keeps them
+            self._refined[key] = replace(
+                raw, i_from_j=self._reprojection_refined(raw.i_from_j, raw.points_j_M3, raw.points_i_M3)
+            )
+        return self._refined[key]
 
     def optimize(self, keyframes: list[Keyframe]) -> BackendResult | None:
         """Correct ``keyframes``' poses in place (the first stays); None when there is no graph to solve."""
@@ -219,6 +235,7 @@ class PoseGraphBackend:
         for kf in keyframes:
             kf.features = fit.correction.applied_to(kf.features)
         self._edges.clear()
+        self._refined.clear()
         return fit
 
     def solve(

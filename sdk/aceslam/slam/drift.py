@@ -9,7 +9,7 @@ solution is kept beside the keyframes: the map and tracking keep their poses (a 
 poses that jump would be pulled two ways). Each emitted online pose is the frame's keypoint pose
 relative to the newest solved node, placed at that node's graph pose: keypoint matches are twice
 as precise as tracking's relative poses, which lean on the map (docs/design.md#backend.live).
-The graph after the last frame reuses its edges.
+The graph after the last frame reuses its edges (refining on pixels those it took as 3D–3D fits).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ class LiveGraph:
                 if not self._queue and not self._queue_next_node(keyframes):
                     break
                 i, j, is_loop = self._queue.pop(0)
-                e = self.backend.cached_edge(keyframes, self._nodes[i], self._nodes[j])
+                e = self.backend.cached_edge(keyframes, self._nodes[i], self._nodes[j], self.config.live_edge_refine)
                 if e is not None:
                     self._edges.append(Edge(i, j, e.i_from_j, e.inliers))
                     self._loops += is_loop
@@ -116,7 +116,7 @@ class LiveGraph:
         n = len(self._solved) - 1
         node = keyframes[self._nodes[n]]
         if node is not frame:
-            rel = self.backend.relative(node, frame)
+            rel = self.backend.relative(node, frame, self.config.live_edge_refine)
             if rel is not None:
                 return self._solved[n] @ rel[0]
         return self._correction(keyframes) @ frame.world_from_cam

@@ -87,6 +87,24 @@ def test_edges_refined_on_pixels_are_closer_to_the_truth_with_sensor_depth(keyfr
     assert np.median(refined) < 0.8 * np.median(fitted), (np.median(refined), np.median(fitted))
 
 
+def test_edges_taken_as_3d_fits_are_refined_when_the_final_graph_asks(keyframes_and_truth):
+    """Real time's live graph takes the 3D–3D fits; the graph after the last frame gets them
+    refined on pixels from the kept matches, as if it had fitted them itself."""
+    feats, truth = keyframes_and_truth
+    keyframes = _keyframes(_sensor_depth(feats, 0.03, 0.001), truth)
+    pairs = [(i, j) for i, j, _ in PoseGraphBackend(BackendConfig(), RansacConfig(), 0.8, 0).candidates(keyframes)][:12]
+    live = PoseGraphBackend(BackendConfig(), RansacConfig(), 0.8, seed=0)
+    fits = [live.cached_edge(keyframes, i, j, refine=False) for i, j in pairs]
+    later = [live.cached_edge(keyframes, i, j) for i, j in pairs]
+    fresh = PoseGraphBackend(BackendConfig(), RansacConfig(), 0.8, seed=0)
+    refined = [fresh.edge(keyframes, i, j) for i, j in pairs]
+    assert sum(e is not None for e in fits) >= 8
+    assert all((a is None) == (b is None) for a, b in zip(later, refined))
+    assert all(np.allclose(a.i_from_j, b.i_from_j) for a, b in zip(later, refined) if a is not None)
+    moved = [not np.allclose(f.i_from_j, a.i_from_j) for f, a in zip(fits, later) if f is not None and a is not None]
+    assert sum(moved) >= 0.8 * len(moved), moved
+
+
 def test_rendered_depth_keeps_the_3d_fit(keyframes_and_truth):
     """Exact depth (the synthetic room's) agrees between views as no sensor's does: the edges stay
     the 3D–3D fits, identical to the backend without refinement."""

@@ -1,6 +1,8 @@
 """The live pose graph: built keyframe by keyframe within a bounded number of edges per call, it
 removes tracking's drift from the emitted poses while the map's poses stay as tracked."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from drifted import drift
@@ -16,10 +18,10 @@ from aceslam.slam.system import AceSlam
 CONFIG = BackendConfig(live=True, live_interval_s=0.0)  # every keyframe a node: the fixture's are 0.13 s apart
 
 
-def _stream(feats, truth, budget: int):
+def _stream(feats, truth, budget: int, config: BackendConfig = CONFIG):
     """Keyframes appended one by one with drifting tracked poses, the live graph fed after each;
     returns the keyframes, the graph and the edges each call computed."""
-    graph = LiveGraph(PoseGraphBackend(CONFIG, RansacConfig(), min_similarity=0.8, seed=0), CONFIG)
+    graph = LiveGraph(PoseGraphBackend(config, RansacConfig(), min_similarity=0.8, seed=0), config)
     keyframes: list[Keyframe] = []
     per_call = []
     for i, (f, t) in enumerate(zip(feats, truth)):
@@ -34,10 +36,12 @@ def _err_m(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
 
 
-def test_live_graph_removes_drift_from_emitted_poses(keyframes_and_truth):
+@pytest.mark.parametrize("refine", [True, False])  # False: real time's 3D–3D fits
+def test_live_graph_removes_drift_from_emitted_poses(keyframes_and_truth, refine):
     feats, truth = keyframes_and_truth
     # the last keyframe is the "new frame": tracked with the largest drift, emitted from the graph
-    keyframes, graph, per_call = _stream(feats[:-1], truth[:-1], budget=2)
+    config = replace(CONFIG, live_edge_refine=refine)
+    keyframes, graph, per_call = _stream(feats[:-1], truth[:-1], budget=2, config=config)
     assert max(per_call) <= 2 and graph.solves > 0
     nodes, poses = graph.graph_poses()
     assert len(nodes) >= len(keyframes) - 1
