@@ -111,9 +111,7 @@ class PoseGraphBackend:
         rel = self._matched(older, newer, refine)
         return None if rel is None else (rel[0], rel[1])
 
-    def _matched(
-        self, older: Keyframe, newer: Keyframe, refine: bool
-    ) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
+    def _matched(self, older: Keyframe, newer: Keyframe, refine: bool) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
         """:meth:`relative`, with the matched points of ``newer`` and ``older`` (float64, ``(M, 3)``)."""
         kp_i, kp_j = _static_keypoints(older), _static_keypoints(newer)
         if kp_i is None or kp_j is None:
@@ -181,9 +179,7 @@ class PoseGraphBackend:
             return raw
         if key not in self._refined:
             assert raw.points_j_M3 is not None and raw.points_i_M3 is not None  # every fitted edge keeps them
-            self._refined[key] = replace(
-                raw, i_from_j=self._reprojection_refined(raw.i_from_j, raw.points_j_M3, raw.points_i_M3)
-            )
+            self._refined[key] = replace(raw, i_from_j=self._reprojection_refined(raw.i_from_j, raw.points_j_M3, raw.points_i_M3))
         return self._refined[key]
 
     def optimize(self, keyframes: list[Keyframe]) -> BackendResult | None:
