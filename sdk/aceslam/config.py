@@ -230,7 +230,7 @@ class BackendConfig:
     the stream runs that corrects the emitted online poses (docs/design.md#backend)."""
 
     enabled: bool = True  # correct the keyframe poses with a pose graph before finalizing (False = as tracked)
-    sequential: int = 3  # edges from each keyframe to this many previous keyframes
+    sequential: int = 5  # edges from each keyframe to this many previous keyframes
     loop_candidates: int = 6  # older keyframes near a keyframe's pose tried as loop edges (0 = none)
     loop_max_distance_m: float = 0.8  # loop candidates: camera centres closer than this, metres
     loop_max_angle_deg: float = 45.0  # loop candidates: viewing directions closer than this, degrees

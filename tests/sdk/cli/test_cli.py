@@ -31,7 +31,7 @@ SUMMARY_KEYS = {
 @pytest.fixture(scope="module")
 def small_tum(tmp_path_factory):
     root = tmp_path_factory.mktemp("seq")
-    seq = SyntheticSequence(preset("demo", num_frames=20, width=320, height=240, fx=262.5, fy=262.5))
+    seq = SyntheticSequence(preset("demo", num_frames=30, width=320, height=240, fx=262.5, fy=262.5))
     return write_tum_sequence(seq, root / "synthetic_small")
 
 
@@ -58,7 +58,7 @@ def test_run_writes_every_output(small_tum, tmp_path, capsys, monkeypatch):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= SUMMARY_KEYS
-    assert summary["frames_total"] == summary["frames_processed"] == 20
+    assert summary["frames_total"] == summary["frames_processed"] == 30
     assert summary["map_bytes"] == (out / "map.acemap").stat().st_size
     assert summary["ate_rmse_m"] is not None and np.isfinite(summary["ate_rmse_m"])
     assert {"features", "relocalize", "map_step"} <= set(summary["ms"])
@@ -68,7 +68,7 @@ def test_run_writes_every_output(small_tum, tmp_path, capsys, monkeypatch):
     assert 0.0 <= moving["crowded_frames"] <= 1.0 and 0.0 < moving["mean_static_share"] <= 1.0
     assert "ATE RMSE" in stdout
     lines = [line for line in (out / "online_trajectory.txt").read_text().splitlines() if not line.startswith("#")]
-    assert len(lines) == 20 and all(len(line.split()) == 8 for line in lines)
+    assert len(lines) == 30 and all(len(line.split()) == 8 for line in lines)
 
 
 def _assert_one_line_error(code, err, needle):
@@ -212,20 +212,20 @@ def test_holdout_frames_stay_out_of_slam_and_relocalize_against_the_map(small_tu
     from aceslam.io.trajectory import read_tum_trajectory
     from aceslam.io.tum import TumSequence
 
-    # a shorter final refit (the default 4000 steps take most of a minute here; the map is 15 frames)
+    # a shorter final refit (the default 4000 steps take most of a minute here; the map is 23 frames)
     configure = app._config_from_args
     monkeypatch.setattr(app, "_config_from_args", lambda args: configure(args).with_overrides(finalize={"steps": 500}))
     out = tmp_path / "out"
     args = ["run", "--tum", str(small_tum), "--out", str(out), "--mode", "offline", "--holdout-every", "4", "--no-progress"]
     code, stdout, _ = _run_cli(args, capsys)
-    assert code == 0 and "5 frames held out" in stdout
+    assert code == 0 and "7 frames held out" in stdout
     stamps = TumSequence(small_tum).timestamps_F
     held = read_timestamps(out / "holdout.txt")
     assert np.allclose(held, stamps[3::4], atol=1e-6)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["frames_total"] == 15 and summary["holdout"] == {"every": 4, "frames": 5, "file": "holdout.txt"}
+    assert summary["frames_total"] == 23 and summary["holdout"] == {"every": 4, "frames": 7, "file": "holdout.txt"}
     online = read_tum_trajectory(out / "online_trajectory.txt").timestamps_F
-    assert len(online) == 15 and np.abs(online[:, None] - held[None, :]).min() > 1e-3  # never tracked
+    assert len(online) == 23 and np.abs(online[:, None] - held[None, :]).min() > 1e-3  # never tracked
 
     rel = tmp_path / "rel"
     code, stdout, _ = _run_cli(
@@ -235,7 +235,7 @@ def test_holdout_frames_stay_out_of_slam_and_relocalize_against_the_map(small_tu
     )  # fmt: skip
     assert code == 0
     result = json.loads((rel / "summary.json").read_text())
-    assert result["queries"] == 5 and "keyframe trajectory" in result["pose_alignment"]
+    assert result["queries"] == 7 and "keyframe trajectory" in result["pose_alignment"]
     # the held-out views lie between mapped ones: the map answers them, judged against ground truth
     assert result["recall_10cm_10deg"] >= 0.8 and result["wrong_returned"] == 0, result
     # --frames names the queries: --every beside it is refused with a one-line error
