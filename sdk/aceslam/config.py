@@ -251,9 +251,7 @@ class BackendConfig:
     live_loop_candidates: int = 6  # live graph: older nodes near a node's pose tried as loop edges
     live_edges_per_cycle: int = 4  # live graph: edges computed per mapping cycle at most (a constant cost per cycle)
     live_solve_every: int = 1  # live graph: solved when this many nodes joined since the last solve (and a loop edge)
-    live_edge_refine: bool = (
-        True  # live graph: its edges and emitted poses refined on pixels (False: 3D–3D fits; the final graph refines them)
-    )
+    live_edge_refine: bool = True  # live graph: edges, emitted poses refined on pixels (False: 3D–3D fits; final graph refines)
 
     def __post_init__(self) -> None:
         live_counts = (self.live_sequential, self.live_edges_per_cycle, self.live_solve_every)
