@@ -257,6 +257,8 @@ class BackendConfig:
         live_counts = (self.live_sequential, self.live_edges_per_cycle, self.live_solve_every)
         if min(live_counts) < 1 or self.live_loop_candidates < 0 or self.live_interval_s < 0:
             raise ConfigError(f"invalid live backend config: {self}")
+        if not isinstance(self.live_edge_refine, bool):  # e.g. "false" from a config file: truthy
+            raise ConfigError(f"live_edge_refine must be true or false, got {self.live_edge_refine!r}")
         if self.sequential < 1 or self.loop_candidates < 0 or self.min_inliers < 3 or not 0 <= self.min_inlier_ratio <= 1:
             raise ConfigError(f"invalid backend config: {self}")
         if min(self.loop_max_distance_m, self.loop_max_angle_deg, self.inlier_threshold_m) <= 0:

@@ -102,17 +102,21 @@ class PoseGraphBackend:
     def edge(self, keyframes: list[Keyframe], i: int, j: int, refine: bool = True) -> Edge | None:
         """The relative pose of keyframes ``i`` and ``j`` from their keypoint matches, or None;
         ``refine``: on the reprojection error (else the 3D–3D fit)."""
-        rel = self._matched(keyframes[i], keyframes[j], refine)
-        return None if rel is None else Edge(i, j, *rel)
+        rel = self._matched(keyframes[i], keyframes[j])
+        if rel is None:
+            return None
+        fit = Edge(i, j, *rel)
+        return self._refined_edge(fit) if refine else fit
 
     def relative(self, older: Keyframe, newer: Keyframe, refine: bool = True) -> tuple[np.ndarray, int] | None:
         """``older_from_newer`` (4×4, metres) and its inlier count from the two frames' static
         tracking-keypoint matches (3D–3D; ``refine``: then on their reprojection error), or None when too few agree."""
-        rel = self._matched(older, newer, refine)
-        return None if rel is None else (rel[0], rel[1])
+        e = self.edge([older, newer], 0, 1, refine)
+        return None if e is None else (e.i_from_j, e.inliers)
 
-    def _matched(self, older: Keyframe, newer: Keyframe, refine: bool) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
-        """:meth:`relative`, with the matched points of ``newer`` and ``older`` (float64, ``(M, 3)``)."""
+    def _matched(self, older: Keyframe, newer: Keyframe) -> tuple[np.ndarray, int, np.ndarray, np.ndarray] | None:
+        """The 3D–3D fit ``older_from_newer`` and its inlier count, with the matched points of
+        ``newer`` and ``older`` (float64, ``(M, 3)``), or None when too few agree."""
         kp_i, kp_j = _static_keypoints(older), _static_keypoints(newer)
         if kp_i is None or kp_j is None:
             return None
@@ -125,8 +129,12 @@ class PoseGraphBackend:
         if not r.success:
             return None
         pj, pi = pts_j.double().cpu().numpy(), pts_i.double().cpu().numpy()
-        i_from_j = self._reprojection_refined(r.world_from_cam, pj, pi) if refine else r.world_from_cam
-        return i_from_j, r.inliers, pj, pi
+        return r.world_from_cam, r.inliers, pj, pi
+
+    def _refined_edge(self, fit: Edge) -> Edge:
+        """``fit`` (a 3D–3D edge, its matches kept) refined on pixels: :meth:`_reprojection_refined`."""
+        assert fit.points_j_M3 is not None and fit.points_i_M3 is not None  # every fitted edge keeps them
+        return replace(fit, i_from_j=self._reprojection_refined(fit.i_from_j, fit.points_j_M3, fit.points_i_M3))
 
     def _reprojection_refined(self, i_from_j: np.ndarray, pj: np.ndarray, pi: np.ndarray) -> np.ndarray:
         """``i_from_j`` refined on the reprojection error of its 3D inliers (docs/design.md#backend.edge_refine_iterations):
@@ -178,8 +186,7 @@ class PoseGraphBackend:
         if not refine or raw is None:
             return raw
         if key not in self._refined:
-            assert raw.points_j_M3 is not None and raw.points_i_M3 is not None  # every fitted edge keeps them
-            self._refined[key] = replace(raw, i_from_j=self._reprojection_refined(raw.i_from_j, raw.points_j_M3, raw.points_i_M3))
+            self._refined[key] = self._refined_edge(raw)
         return self._refined[key]
 
     def optimize(self, keyframes: list[Keyframe]) -> BackendResult | None:

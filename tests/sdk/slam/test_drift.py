@@ -101,6 +101,7 @@ def test_live_graph_in_offline_presets_only_and_never_on_fixed_poses():
         ("live_loop_candidates", -1),
         ("live_edges_per_cycle", 0),
         ("live_solve_every", 0),
+        ("live_edge_refine", "false"),  # a string is truthy: refused, not taken as True
     ],
 )
 def test_invalid_live_config_is_a_config_error(field, value):
