@@ -174,7 +174,8 @@ class Localizer:
             if depth_correction is not None:
                 pts = depth_correction.apply(pts)
             r = ransac_pose(pts, world_M3, self.ransac, prepared.generator)
-            success, pose, ratio, inliers = r.success, r.world_from_cam, r.inlier_ratio, r.inliers
+            # the protocol's failed answer carries the identity, not the rejected pose
+            success, pose, ratio, inliers = r.success, r.world_from_cam if r.success else np.eye(4), r.inlier_ratio, r.inliers
         else:
             world = world_M3.detach().to("cpu", torch.float64).numpy()
             success, pose, ratio, inliers = self._pnp(world, prepared.geometry_M.astype(np.float64), q.camera)
@@ -218,4 +219,4 @@ class Localizer:
         world_from_cam = np.linalg.inv(cam_from_world)
         ratio = inliers / m
         success = inliers >= self.ransac.min_inliers and ratio >= self.ransac.min_inlier_ratio
-        return success, world_from_cam, ratio, inliers
+        return success, world_from_cam if success else np.eye(4), ratio, inliers

@@ -11,6 +11,7 @@ import torch
 
 from aceslam.artifact.maps import SceneMap, pose_errors
 from aceslam.eval.ate import pose_aligned_errors, recall
+from aceslam.io.synthetic import SyntheticSequence, preset
 from aceslam.io.trajectory import Trajectory
 from aceslam.reloc.query import features_to_query, frame_to_query
 from aceslam_client.protocol import LocalizeResponse
@@ -74,6 +75,20 @@ def test_http_recall_equals_in_process_relocalize(served, trained_map):
     assert _recall(seq, gt_from_map, sdk_poses, 0.25, 10.0) >= 0.9
     assert abs(http_recall - sdk_recall) <= 0.02, (http_recall, sdk_recall)
     assert abs(_recall(seq, gt_from_map, http_poses, 0.25, 10.0) - _recall(seq, gt_from_map, sdk_poses, 0.25, 10.0)) <= 0.02
+
+
+def test_a_query_from_another_room_is_not_found(served, trained_map):
+    """Frames of a different room (other size, other textures) against the map: every answer is
+    "no pose" (success false, 200), never a pose with confidence."""
+    env, map_id = served
+    other = SyntheticSequence(
+        preset("demo", num_frames=40, width=320, height=240, fx=262.5, fy=262.5, seed=5, room_size_m=(6.5, 2.8, 5.5))
+    )
+    for i in range(0, 40, 8):
+        feats = trained_map.extractor.extract(other.frame(i), other.intrinsics)
+        out = _post(env, map_id, features_to_query(feats))
+        assert not out.success and out.inlier_ratio < 0.1, (i, out.inlier_ratio)
+        assert np.array_equal(out.world_from_cam_44(), np.eye(4))  # a failed answer carries no pose (protocol)
 
 
 def test_rgb_only_query_is_solved_by_pnp(served, trained_map):
