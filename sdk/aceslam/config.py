@@ -297,6 +297,9 @@ class FlowConfig:
     min_inlier_ratio: float = 0.5  # and this share of the keypoints followed
     velocity_window_s: float = 0.35  # centre and velocity fitted to SLAM's centres of this last span, seconds (one centre: held)
     max_speed_mps: float = 1.5  # a faster fitted velocity is a tracking jump: centre held
+    measure_centre: bool = True  # centre by PnP on the followed points (False: the constant-velocity prediction)
+    pnp_reprojection_px: float = 2.0  # PnP-RANSAC inlier threshold, pixels at ``scale``
+    max_centre_shift_m: float = 0.5  # a PnP centre further from the prediction is a failed fit: prediction kept
     worker_nice: int = 10  # extraction and SLAM threads run this much nicer than the camera thread (Linux)
 
     def __post_init__(self) -> None:
@@ -306,6 +309,8 @@ class FlowConfig:
             not 0 <= self.worker_nice <= 19
             or not 0 < self.scale <= 1
             or self.reprojection_px <= 0
+            or self.pnp_reprojection_px <= 0
+            or self.max_centre_shift_m <= 0
             or self.velocity_window_s < 0
             or not 0 <= self.min_inlier_ratio <= 1
         ):

@@ -9,9 +9,12 @@ forward–backward checked: small motions, so cheap and reliable), then
 
 * its **rotation** is measured: 2-ray RANSAC + Kabsch between the points' directions from the
   camera centre and the flowed pixels' viewing rays (world points from SLAM, so no drift builds up);
-* its **centre** is predicted: a constant-velocity fit to SLAM's centres of the last 0.35 s,
-  moved on to the frame's time (measured, PnP on the same points was off by 2.4 cm median on
-  fr1/rpy, where depth and colour are not in sync under fast rotation: docs/experiments.md).
+* its **centre** is measured by PnP on the same points (RANSAC, then refined on its inliers),
+  with a constant-velocity fit to SLAM's centres of the last 0.35 s, moved on to the frame's
+  time, as the fallback. Against ground-truth references PnP was off by 2.4 cm median on
+  fr1/rpy (depth and colour not in sync under fast rotation), but SLAM's real-time references
+  jitter by more, and PnP averages the several SLAM frames whose points are followed: real-time
+  ATE fell on every scene tried (docs/experiments.md#flow-pnp-centre).
 
 Points that disagree (people, mismatches) are dropped; a SLAM pose arriving late brings its
 keypoints in by flowing them once from its image to the newest one. A pose is returned only with
@@ -175,9 +178,34 @@ class FlowTracker:
         if inliers < cfg.min_inliers or inliers < cfg.min_inlier_ratio * tracked:
             return FlowPose(None, inliers, tracked, (time.perf_counter() - t0) * 1000)
         self._pixels_N2, self._world_N3 = self._pixels_N2[inl], world[inl]  # drop what disagreed (people, mismatches)
+        if cfg.measure_centre:
+            centre = self._measured_centre(self._world_N3, self._pixels_N2, centre)
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = R, centre
         return FlowPose(pose, inliers, tracked, (time.perf_counter() - t0) * 1000)
+
+    def _measured_centre(self, world_N3: np.ndarray, px_N2: np.ndarray, predicted_3: np.ndarray) -> np.ndarray:
+        """Camera centre (3,), metres, by PnP-RANSAC (EPnP) on world points (N, 3) seen at flow-image
+        pixels (N, 2), refined on its inliers; ``predicted_3`` when the fit fails or lands further
+        than ``max_centre_shift_m`` from it."""
+        cfg = self.config
+        if len(world_N3) < 6:
+            return predicted_3
+        world, px = world_N3.astype(np.float64), px_N2.astype(np.float64)
+        try:
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(
+                world, px, self.K_33, None, reprojectionError=cfg.pnp_reprojection_px, iterationsCount=50, flags=cv2.SOLVEPNP_EPNP
+            )
+            if not ok or inl is None or len(inl) < 6:
+                return predicted_3
+            keep = np.asarray(inl, dtype=np.intp).ravel()
+            ok, rvec, tvec = cv2.solvePnP(world[keep], px[keep], self.K_33, None, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
+        except cv2.error:  # degenerate points (e.g. all on a line): no measurement
+            return predicted_3
+        if not ok or not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+            return predicted_3
+        centre = -(cv2.Rodrigues(rvec)[0].T @ tvec.ravel())
+        return centre if np.linalg.norm(centre - predicted_3) <= cfg.max_centre_shift_m else predicted_3
 
     def _rays(self, px_N2: np.ndarray) -> np.ndarray:
         """Unit viewing rays (N, 3) in the camera frame of flow-image pixels (N, 2)."""

@@ -35,8 +35,9 @@ def _error(pose, gt):
 
 
 def test_flow_poses_every_frame_with_late_slam_poses(scene):
-    """SLAM poses arrive two frames late, as in real time: frames 2-5 are posed from flow, the
-    rotation measured, the centre moved by the SLAM poses' velocity."""
+    """SLAM poses arrive two frames late, as in real time: frames 1-5 are posed from flow, the
+    rotation and the centre measured (the bounds are the constant-velocity prediction's, which the
+    measured centre must keep: test_flow_centre_measured_by_pnp holds it to 0.5 cm)."""
     gt = scene.ground_truth.world_from_cam_F44
     tracker = FlowTracker(FlowConfig(), scene.intrinsics)
     assert _reference(tracker, scene, 0) >= 100
@@ -51,6 +52,25 @@ def test_flow_poses_every_frame_with_late_slam_poses(scene):
         # and the centre's error tilts the points' directions in this 1-2 m room)
         max_cm, max_deg = (1.5 * i, 1.0) if i < 3 else (1.0, 0.5)
         assert err_cm < max_cm and err_deg < max_deg, (i, err_cm, err_deg)
+
+
+@pytest.mark.parametrize("measure", [True, False])
+def test_flow_centre_measured_by_pnp(scene, measure):
+    """One SLAM pose (frame 0) and none after: the prediction can only hold frame 0's centre while
+    the camera orbits on (~1.3 cm a frame); PnP on the followed points measures where it went."""
+    gt = scene.ground_truth.world_from_cam_F44
+    tracker = FlowTracker(FlowConfig(measure_centre=measure), scene.intrinsics)
+    _reference(tracker, scene, 0)
+    errors_cm = []
+    for i in range(1, 6):
+        f = scene.frame(i)
+        r = tracker.track(to_gray(f.rgb_HW3), f.timestamp)
+        assert r.success, i
+        errors_cm.append(_error(r.world_from_cam, gt[i])[0])
+    if measure:
+        assert max(errors_cm) < 0.5, errors_cm
+    else:
+        assert errors_cm[-1] > 3.0, errors_cm  # the held centre: what PnP removes
 
 
 def test_flow_without_reference_or_texture_is_no_pose(scene):
@@ -122,7 +142,16 @@ def test_centre_fitted_to_jittery_slam_centres(scene):
 
 
 @pytest.mark.parametrize(
-    "bad", [{"scale": 0.0}, {"max_points": 2}, {"worker_nice": 25}, {"reprojection_px": -1.0}, {"velocity_window_s": -0.1}]
+    "bad",
+    [
+        {"scale": 0.0},
+        {"max_points": 2},
+        {"worker_nice": 25},
+        {"reprojection_px": -1.0},
+        {"velocity_window_s": -0.1},
+        {"pnp_reprojection_px": 0.0},
+        {"max_centre_shift_m": -1.0},
+    ],
 )
 def test_bad_flow_config_is_a_config_error(bad):
     with pytest.raises(ConfigError, match="flow"):
