@@ -300,6 +300,7 @@ class FlowConfig:
     measure_centre: bool = True  # centre by PnP on the followed points (False: the constant-velocity prediction)
     pnp_reprojection_px: float = 2.0  # PnP-RANSAC inlier threshold, pixels at ``scale``
     max_centre_shift_m: float = 0.5  # a PnP centre further from the prediction is a failed fit: prediction kept
+    smoothing_s: float = 1.0  # a new reference's jump of the centre is spread over this time constant, s (0 = taken at once)
     worker_nice: int = 10  # extraction and SLAM threads run this much nicer than the camera thread (Linux)
 
     def __post_init__(self) -> None:
@@ -311,6 +312,7 @@ class FlowConfig:
             or self.reprojection_px <= 0
             or self.pnp_reprojection_px <= 0
             or self.max_centre_shift_m <= 0
+            or self.smoothing_s < 0
             or self.velocity_window_s < 0
             or not 0 <= self.min_inlier_ratio <= 1
         ):

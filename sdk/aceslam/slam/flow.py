@@ -14,7 +14,10 @@ forward–backward checked: small motions, so cheap and reliable), then
   time, as the fallback. Against ground-truth references PnP was off by 2.4 cm median on
   fr1/rpy (depth and colour not in sync under fast rotation), but SLAM's real-time references
   jitter by more, and PnP averages the several SLAM frames whose points are followed: real-time
-  ATE fell on every scene tried (docs/experiments.md#flow-pnp-centre).
+  ATE fell on every scene tried (docs/experiments.md#flow-pnp-centre);
+* a new reference's **jump** of the centre (SLAM's real-time poses jitter by cm) is carried as an
+  offset that decays with time constant ``smoothing_s``, so the emitted poses stay continuous and
+  converge on SLAM's (docs/design.md#flow).
 
 Points that disagree (people, mismatches) are dropped; a SLAM pose arriving late brings its
 keypoints in by flowing them once from its image to the newest one. A pose is returned only with
@@ -90,6 +93,11 @@ class FlowTracker:
         self._anchor_time = -np.inf
         self._anchor_centre_3 = np.zeros(3)
         self._velocity_3 = np.zeros(3)
+        # the newest frame's pose from the points (before smoothing), its time, and the centre
+        # offset the emitted poses carry: a new reference's jump, decaying (``smoothing_s``)
+        self._last_raw: np.ndarray | None = None
+        self._last_time = -np.inf
+        self._offset_c_3 = np.zeros(3)
 
     @property
     def has_reference(self) -> bool:
@@ -130,6 +138,11 @@ class FlowTracker:
         # the reference's points first: freshest depth and pose; older survivors fill up to max_points
         self._pixels_N2 = np.concatenate([px, self._pixels_N2])[: cfg.max_points].astype(np.float32)
         self._world_N3 = np.concatenate([world, self._world_N3])[: cfg.max_points]
+        if cfg.smoothing_s > 0 and self._last_raw is not None:  # the newest frame again, on the new points
+            after, _ = self._solve(self._world_N3, self._pixels_N2, self._last_time)
+            if after is not None:
+                self._shift_offset(self._last_raw, after)
+                self._last_raw = after
         return int(min(len(px), cfg.max_points))
 
     def _fit_motion(self, centre_3: np.ndarray, timestamp: float) -> None:
@@ -168,21 +181,54 @@ class FlowTracker:
         px, world = px[ok], self._world_N3[ok]
         self._image, self._pixels_N2, self._world_N3 = image, px.astype(np.float32), world
         tracked = len(world)
-        if tracked < cfg.min_inliers:
-            return FlowPose(None, 0, tracked, (time.perf_counter() - t0) * 1000)
-        centre = self._centre(timestamp)
-        dirs = world - centre
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        R, inl = self._rotation(dirs, self._rays(px.astype(np.float64)))
-        inliers = int(inl.sum())
-        if inliers < cfg.min_inliers or inliers < cfg.min_inlier_ratio * tracked:
-            return FlowPose(None, inliers, tracked, (time.perf_counter() - t0) * 1000)
+        raw, inl = self._solve(world, px, timestamp)
+        if raw is None:
+            self._last_raw = None
+            return FlowPose(None, int(inl.sum()), tracked, (time.perf_counter() - t0) * 1000)
         self._pixels_N2, self._world_N3 = self._pixels_N2[inl], world[inl]  # drop what disagreed (people, mismatches)
+        self._decay_offset(timestamp)
+        self._last_raw, self._last_time = raw, timestamp
+        return FlowPose(self._smoothed(raw), int(inl.sum()), tracked, (time.perf_counter() - t0) * 1000)
+
+    def _solve(self, world_N3: np.ndarray, px_N2: np.ndarray, timestamp: float) -> tuple[np.ndarray | None, np.ndarray]:
+        """``world_from_cam`` (4×4, or None: too few inliers) of the flow image where world points
+        (N, 3) are seen at pixels (N, 2), and which points agreed (N,) bool."""
+        cfg = self.config
+        if len(world_N3) < cfg.min_inliers:
+            return None, np.zeros(len(world_N3), bool)
+        centre = self._centre(timestamp)
+        dirs = world_N3 - centre
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        R, inl = self._rotation(dirs, self._rays(px_N2.astype(np.float64)))
+        inliers = int(inl.sum())
+        if inliers < cfg.min_inliers or inliers < cfg.min_inlier_ratio * len(world_N3):
+            return None, inl
         if cfg.measure_centre:
-            centre = self._measured_centre(self._world_N3, self._pixels_N2, centre)
+            centre = self._measured_centre(world_N3[inl], px_N2[inl], centre)
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = R, centre
-        return FlowPose(pose, inliers, tracked, (time.perf_counter() - t0) * 1000)
+        return pose, inl
+
+    def _shift_offset(self, before_44: np.ndarray, after_44: np.ndarray) -> None:
+        """A new reference moved the newest frame's centre from ``before``'s to ``after``'s: the
+        offset takes the jump so that the emitted centres stay continuous (a jump beyond
+        ``max_centre_shift_m`` is a correction, taken at once). The rotation is taken as measured
+        (only the centre's jumps were measured to matter: docs/experiments.md#flow-smoothing)."""
+        jump_3 = before_44[:3, 3] - after_44[:3, 3]
+        self._offset_c_3 = np.zeros(3) if np.linalg.norm(jump_3) > self.config.max_centre_shift_m else self._offset_c_3 + jump_3
+
+    def _decay_offset(self, timestamp: float) -> None:
+        """The offset shrinks towards none with time constant ``smoothing_s``."""
+        tau = self.config.smoothing_s
+        if tau <= 0 or self._last_raw is None:
+            self._offset_c_3 = np.zeros(3)
+            return
+        self._offset_c_3 = float(np.exp(-max(0.0, timestamp - self._last_time) / tau)) * self._offset_c_3
+
+    def _smoothed(self, raw_44: np.ndarray) -> np.ndarray:
+        pose = raw_44.copy()
+        pose[:3, 3] += self._offset_c_3
+        return pose
 
     def _measured_centre(self, world_N3: np.ndarray, px_N2: np.ndarray, predicted_3: np.ndarray) -> np.ndarray:
         """Camera centre (3,), metres, by PnP-RANSAC (EPnP) on world points (N, 3) seen at flow-image

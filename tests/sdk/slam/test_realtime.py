@@ -73,6 +73,35 @@ def test_flow_centre_measured_by_pnp(scene, measure):
         assert errors_cm[-1] > 3.0, errors_cm  # the held centre: what PnP removes
 
 
+@pytest.mark.parametrize("smoothing_s", [0.0, 1.0])
+def test_a_reference_jump_is_spread_over_smoothing_s(scene, smoothing_s):
+    """SLAM's frame-2 pose arrives 3 cm off (its real-time poses jitter so): without smoothing the
+    next flow pose jumps by 3 cm; with a 1 s time constant it moves by a frame's share of the jump
+    (1/30 s of 1 s: ~0.1 cm), and the offset then decays towards the new reference."""
+    gt = scene.ground_truth.world_from_cam_F44
+    tracker = FlowTracker(FlowConfig(smoothing_s=smoothing_s), scene.intrinsics)
+    _reference(tracker, scene, 0)
+    for i in (1, 2):
+        f = scene.frame(i)
+        assert tracker.track(to_gray(f.rgb_HW3), f.timestamp).success
+    f2 = scene.frame(2)
+    off = gt[2].copy()
+    off[:3, 3] += [0.03, 0.0, 0.0]
+    gray2 = to_gray(f2.rgb_HW3)
+    tracker.set_reference(gray2, corners_with_depth(gray2, f2.depth_HW, scene.intrinsics), off, f2.timestamp)
+    f3 = scene.frame(3)
+    r = tracker.track(to_gray(f3.rgb_HW3), f3.timestamp)
+    err_cm = _error(r.world_from_cam, gt[3])[0]
+    if smoothing_s == 0:
+        assert err_cm > 2.5, err_cm
+    else:
+        assert err_cm < 0.5, err_cm
+        before = np.linalg.norm(tracker._offset_c_3)
+        assert 2.5 < 100 * before < 3.0  # the jump, carried
+        tracker._decay_offset(tracker._last_time + smoothing_s)
+        assert np.linalg.norm(tracker._offset_c_3) == pytest.approx(before / np.e, rel=1e-6)
+
+
 def test_flow_without_reference_or_texture_is_no_pose(scene):
     tracker = FlowTracker(FlowConfig(), scene.intrinsics)
     f = scene.frame(0)
@@ -151,6 +180,7 @@ def test_centre_fitted_to_jittery_slam_centres(scene):
         {"velocity_window_s": -0.1},
         {"pnp_reprojection_px": 0.0},
         {"max_centre_shift_m": -1.0},
+        {"smoothing_s": -0.5},
     ],
 )
 def test_bad_flow_config_is_a_config_error(bad):
