@@ -317,6 +317,8 @@ class FlowConfig:
             or not 0 <= self.min_inlier_ratio <= 1
         ):
             raise ConfigError(f"invalid flow config: {self}")
+        if not isinstance(self.measure_centre, bool):  # e.g. "false" from a config file: truthy
+            raise ConfigError(f"flow.measure_centre must be a bool, got {self.measure_centre!r}")
 
 
 @dataclass(frozen=True)

@@ -174,12 +174,12 @@ class Localizer:
             if depth_correction is not None:
                 pts = depth_correction.apply(pts)
             r = ransac_pose(pts, world_M3, self.ransac, prepared.generator)
-            # the protocol's failed answer carries the identity, not the rejected pose
-            success, pose, ratio, inliers = r.success, r.world_from_cam if r.success else np.eye(4), r.inlier_ratio, r.inliers
+            success, pose, ratio, inliers = r.success, r.world_from_cam, r.inlier_ratio, r.inliers
         else:
             world = world_M3.detach().to("cpu", torch.float64).numpy()
             success, pose, ratio, inliers = self._pnp(world, prepared.geometry_M.astype(np.float64), q.camera)
         ransac_ms = (time.perf_counter() - t0) * 1000
+        pose = pose if success else np.eye(4)  # the protocol's failed answer carries the identity, not the rejected pose
         return Outcome(bool(success), pose, float(ratio), int(inliers), q.num_features, predict_ms, ransac_ms)
 
     def localize(self, lm: LoadedMap, query: Query) -> Outcome:
@@ -219,4 +219,4 @@ class Localizer:
         world_from_cam = np.linalg.inv(cam_from_world)
         ratio = inliers / m
         success = inliers >= self.ransac.min_inliers and ratio >= self.ransac.min_inlier_ratio
-        return success, world_from_cam if success else np.eye(4), ratio, inliers
+        return success, world_from_cam, ratio, inliers

@@ -13,8 +13,8 @@ forward–backward checked: small motions, so cheap and reliable), then
   with a constant-velocity fit to SLAM's centres of the last 0.35 s, moved on to the frame's
   time, as the fallback. Against ground-truth references PnP was off by 2.4 cm median on
   fr1/rpy (depth and colour not in sync under fast rotation), but SLAM's real-time references
-  jitter by more, and PnP averages the several SLAM frames whose points are followed: real-time
-  ATE fell on every scene tried (docs/experiments.md#flow-pnp-centre);
+  jitter by more, and the fit carries that jitter forward as velocity: real-time ATE fell on
+  every scene tried (docs/experiments.md#flow-pnp-centre);
 * a new reference's **jump** of the centre (SLAM's real-time poses jitter by cm) is carried as an
   offset that decays with time constant ``smoothing_s``, so the emitted poses stay continuous and
   converge on SLAM's (docs/design.md#flow).
@@ -226,6 +226,7 @@ class FlowTracker:
         self._offset_c_3 = float(np.exp(-max(0.0, timestamp - self._last_time) / tau)) * self._offset_c_3
 
     def _smoothed(self, raw_44: np.ndarray) -> np.ndarray:
+        """The emitted pose: ``raw_44`` with the offset added to its centre."""
         pose = raw_44.copy()
         pose[:3, 3] += self._offset_c_3
         return pose

@@ -181,6 +181,7 @@ def test_centre_fitted_to_jittery_slam_centres(scene):
         {"pnp_reprojection_px": 0.0},
         {"max_centre_shift_m": -1.0},
         {"smoothing_s": -0.5},
+        {"measure_centre": "false"},
     ],
 )
 def test_bad_flow_config_is_a_config_error(bad):
