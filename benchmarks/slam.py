@@ -89,7 +89,13 @@ def run_ours(seq, mode: str, head: str, seed: int, tmp: Path, overrides: dict | 
         "map_kb": map_bytes / 1024,
         "keyframes": len(run.system.keyframes),
         "wall_s": run.wall_s,
+        # the live graph (off: None): share of its nodes solved when the stream ended
+        "live_solved_pct": _solved_pct(run.extra.get("live_graph")),
     }
+
+
+def _solved_pct(live: dict | None) -> float | None:
+    return None if not live or not live["nodes"] else 100.0 * live["solved"] / live["nodes"]
 
 
 def _mean(runs: list[dict]) -> dict:

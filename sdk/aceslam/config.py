@@ -252,13 +252,15 @@ class BackendConfig:
     live_edges_per_cycle: int = 4  # live graph: edges computed per mapping cycle at most (a constant cost per cycle)
     live_solve_every: int = 1  # live graph: solved when this many nodes joined since the last solve (and a loop edge)
     live_edge_refine: bool = True  # live graph: edges, emitted poses refined on pixels (False: 3D–3D fits; final graph refines)
+    live_process: bool = False  # live graph: edges and solves in a child process at idle priority (off the GIL)
 
     def __post_init__(self) -> None:
         live_counts = (self.live_sequential, self.live_edges_per_cycle, self.live_solve_every)
         if min(live_counts) < 1 or self.live_loop_candidates < 0 or self.live_interval_s < 0:
             raise ConfigError(f"invalid live backend config: {self}")
-        if not isinstance(self.live_edge_refine, bool):  # e.g. "false" from a config file: truthy
-            raise ConfigError(f"live_edge_refine must be true or false, got {self.live_edge_refine!r}")
+        for name in ("live_edge_refine", "live_process"):
+            if not isinstance(getattr(self, name), bool):  # e.g. "false" from a config file: truthy
+                raise ConfigError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.sequential < 1 or self.loop_candidates < 0 or self.min_inliers < 3 or not 0 <= self.min_inlier_ratio <= 1:
             raise ConfigError(f"invalid backend config: {self}")
         if min(self.loop_max_distance_m, self.loop_max_angle_deg, self.inlier_threshold_m) <= 0:

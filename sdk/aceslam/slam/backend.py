@@ -189,6 +189,16 @@ class PoseGraphBackend:
             self._refined[key] = self._refined_edge(raw)
         return self._refined[key]
 
+    def export_edges(self) -> tuple[dict[tuple[int, int], Edge | None], dict[tuple[int, int], Edge]]:
+        """The edge cache (pairs tried: their 3D–3D edge or None; the refined edges), e.g. to hand
+        over from the live graph's process."""
+        return dict(self._edges), dict(self._refined)
+
+    def import_edges(self, cache: tuple[dict[tuple[int, int], Edge | None], dict[tuple[int, int], Edge]]) -> None:
+        """Take another backend's :meth:`export_edges` over the same keyframes into this cache."""
+        self._edges.update(cache[0])
+        self._refined.update(cache[1])
+
     def optimize(self, keyframes: list[Keyframe]) -> BackendResult | None:
         """Correct ``keyframes``' poses in place (the first stays); None when there is no graph to solve."""
         if len(keyframes) < 3:

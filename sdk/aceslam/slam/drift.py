@@ -41,6 +41,9 @@ class LiveGraph:
     :meth:`compute_edges` may run on any thread (the SLAM loop's cycles, real-time extraction
     when idle); :meth:`solve_if_due` and :meth:`emit` on the thread that owns the poses."""
 
+    #: its edges are computed by :meth:`compute_edges` on the caller's thread (not in another process)
+    computes_here = True
+
     def __init__(self, backend: PoseGraphBackend, config: BackendConfig) -> None:
         self.backend, self.config = backend, config
         self._lock = threading.Lock()  # the nodes, queue and edges (one thread computes edges at a time)
@@ -120,6 +123,9 @@ class LiveGraph:
             if rel is not None:
                 return self._solved[n] @ rel[0]
         return self._correction(keyframes) @ frame.world_from_cam
+
+    def close(self) -> None:
+        """The stream ended: no more keyframes (nothing to release here)."""
 
     def summary(self) -> dict[str, int]:
         """Counts for a run's outputs: nodes, edges (loop edges among them), nodes solved, solves."""

@@ -143,6 +143,7 @@ class SlamLoop:
         the map to every keyframe (``finalize.steps``; ``finalize_progress(done, total)``), then
         relocalize every keyframe against the final map."""
         system = self.system
+        system.end_stream()
         stream_steps, stream_samples = system.map_steps_done, system.samples_seen
         before, finalize_s, backend = None, 0.0, None
         if system.config.finalize.steps > 0:  # the pose graph only with a refit on its poses

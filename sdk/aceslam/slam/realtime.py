@@ -172,7 +172,7 @@ def run_camera_rate(
         torch.set_num_threads(max(1, config.features.num_threads))  # per calling thread (OpenMP)
         _be_nicer(config.flow.worker_nice)
         # idle: prepare the next mapping window, compute live-graph edges
-        idle_work = config.realtime_async_window or loop.system.live_graph is not None
+        idle_work = config.realtime_async_window or loop.system.has_idle_edges
         try:
             while not slot.drained:
                 item = slot.take(0.005 if idle_work else 0.05)

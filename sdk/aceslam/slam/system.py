@@ -23,6 +23,7 @@ from aceslam.reloc.heads import SceneHead, build_head
 from aceslam.reloc.ransac import RelocResult
 from aceslam.slam.backend import BackendResult, PoseGraphBackend
 from aceslam.slam.drift import LiveGraph
+from aceslam.slam.drift_worker import LiveGraphProcess
 from aceslam.slam.frames import FrameResult, Keyframe
 from aceslam.slam.keyframes import KeyframePolicy
 from aceslam.slam.mapper import Mapper, PollFn, StepsFn, _no_poll
@@ -83,7 +84,13 @@ class AceSlam:
         self.backend = PoseGraphBackend(config.backend, config.ransac, config.tracking.match_min_similarity, config.seed)
         # never on fixed poses (the oracle's ground truth): there is no drift to remove
         live = config.backend.live and config.backend.enabled and self.poses.moves_poses
-        self.live_graph = LiveGraph(self.backend, config.backend) if live else None
+        self.live_graph: LiveGraph | None = None
+        if live and config.backend.live_process:
+            self.live_graph = LiveGraphProcess(
+                self.backend, config.backend, config.ransac, config.tracking.match_min_similarity, config.seed
+            )
+        elif live:
+            self.live_graph = LiveGraph(self.backend, config.backend)
         self.keyframes: list[Keyframe] = []
         self.latest: Keyframe | None = None
         self.previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
@@ -132,7 +139,8 @@ class AceSlam:
         if self.live_graph is None or not r.success:
             emitted = pose.copy()
         else:
-            emitted = self.live_graph.emit(self.keyframes, frame)
+            with self.timer.stage("live_emit"):
+                emitted = self.live_graph.emit(self.keyframes, frame)
         return FrameResult(
             feats.index,
             feats.timestamp,
@@ -179,10 +187,21 @@ class AceSlam:
         window when ``prepare_window`` and none waits, else one live-graph edge. False: nothing to do."""
         if prepare_window and self.prepare_window():
             return True
-        if self.live_graph is None:
+        if not self.has_idle_edges:
             return False
+        assert self.live_graph is not None
         with self.timer.stage("live_graph_edges_idle"):
             return self.live_graph.compute_edges(self.keyframes, 1) > 0
+
+    @property
+    def has_idle_edges(self) -> bool:
+        """Whether another thread's idle time should compute live-graph edges (in this process)."""
+        return self.live_graph is not None and self.live_graph.computes_here
+
+    def end_stream(self) -> None:
+        """The last frame came in: the live graph takes no more keyframes (its process, if any, stops)."""
+        if self.live_graph is not None:
+            self.live_graph.close()
 
     def correct_poses(self) -> BackendResult | None:
         """Remove drift from the keyframe poses with the pose graph (see :mod:`aceslam.slam.backend`);

@@ -1,6 +1,7 @@
 """The live pose graph: built keyframe by keyframe within a bounded number of edges per call, it
 removes tracking's drift from the emitted poses while the map's poses stay as tracked."""
 
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -12,6 +13,7 @@ from aceslam.errors import ConfigError
 from aceslam.presets import PRESETS, preset_config
 from aceslam.slam.backend import PoseGraphBackend
 from aceslam.slam.drift import LiveGraph
+from aceslam.slam.drift_worker import LiveGraphProcess
 from aceslam.slam.frames import Keyframe
 from aceslam.slam.system import AceSlam
 
@@ -102,8 +104,49 @@ def test_live_graph_in_offline_presets_only_and_never_on_fixed_poses():
         ("live_edges_per_cycle", 0),
         ("live_solve_every", 0),
         ("live_edge_refine", "false"),  # a string is truthy: refused, not taken as True
+        ("live_process", "true"),
     ],
 )
 def test_invalid_live_config_is_a_config_error(field, value):
     with pytest.raises(ConfigError, match="live"):
         BackendConfig(**{field: value})
+
+
+def test_the_live_graph_in_its_own_process_removes_drift_and_hands_its_edges_over(keyframes_and_truth):
+    """Real time's live graph (``live_process``): edges and solves in a child process, emission here."""
+    feats, truth = keyframes_and_truth
+    backend = PoseGraphBackend(CONFIG, RansacConfig(), min_similarity=0.8, seed=0)
+    graph = LiveGraphProcess(backend, CONFIG, RansacConfig(), min_similarity=0.8, seed=0)
+    try:
+        keyframes: list[Keyframe] = []
+        for i, (f, t) in enumerate(zip(feats[:-1], truth[:-1])):
+            keyframes.append(Keyframe(f, t @ drift(i), 0.5))
+            assert graph.compute_edges(keyframes, 4) == 1  # sent, not computed here
+        # the child works asynchronously: wait for the solution over every node (bounded by a
+        # generous limit only, so a loaded machine cannot fail it)
+        deadline = time.monotonic() + 300
+        while len(graph.graph_poses()[0]) < len(keyframes) - 1 and time.monotonic() < deadline:
+            graph.solve_if_due(keyframes)
+            time.sleep(0.05)
+        nodes, poses = graph.graph_poses()
+        assert len(nodes) >= len(keyframes) - 1 and graph.solves > 0
+        tracked_err = np.mean([_err_m(keyframes[k].world_from_cam, truth[k]) for k in nodes])
+        graph_err = np.mean([_err_m(p, truth[k]) for k, p in zip(nodes, poses)])
+        assert tracked_err > 0.04 and graph_err < 0.2 * tracked_err, (tracked_err, graph_err)
+        frame = Keyframe(feats[-1], truth[-1] @ drift(len(feats) - 1), 0.5)
+        assert _err_m(graph.emit(keyframes, frame), truth[-1]) < 0.02
+    finally:
+        graph.close()
+    # its edges are the backend's now: the graph after the last frame does not compute them again
+    assert graph.summary()["edges"] > 0
+    assert sum(e is not None for e in backend.export_edges()[0].values()) >= graph.summary()["edges"]
+    assert graph.compute_edges(keyframes, 4) == 0  # closed: takes nothing more
+
+
+def test_live_process_config_runs_the_graph_in_a_child_that_ends_with_the_stream():
+    system = AceSlam(SlamConfig().with_overrides(backend={"live": True, "live_process": True}), 64, device="cpu")
+    graph = system.live_graph
+    assert isinstance(graph, LiveGraphProcess) and not system.has_idle_edges  # nothing for extraction's idle time
+    system.end_stream()
+    assert graph._process.poll() is not None  # the child exited
+    assert AceSlam(SlamConfig().with_overrides(backend={"live": True}), 64, device="cpu").has_idle_edges
