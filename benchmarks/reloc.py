@@ -19,6 +19,7 @@ import json
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from aceslam.artifact import build_artifact, parse, serialize  # noqa: E402
 from aceslam.artifact.maps import SceneMap, run_training_stats  # noqa: E402
-from aceslam.eval.ate import ate_rmse  # noqa: E402
+from aceslam.eval.ate import DEFAULT_MAX_DT_S, ate_rmse  # noqa: E402
 from aceslam.eval.reloc import QueryOutcome, evaluate_queries, map_to_reference  # noqa: E402
 from aceslam.io.holdout import HoldoutSplit  # noqa: E402
 from aceslam.io.synthetic import SyntheticSequence, preset  # noqa: E402
@@ -62,6 +63,7 @@ def add_scene_args(ap: argparse.ArgumentParser) -> None:
     """--scenes / --seeds / --max-frames / --holdout-every, as the held-out benchmarks take them."""
     ap.add_argument("--scenes", nargs="+", default=["tum_fr1_rpy"], choices=SCENES)
     ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds S, S+1, ... (held-out checks on unseen seeds)")
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--holdout-every", type=int, default=10)
 
@@ -117,11 +119,12 @@ def ours(
         "s_per_frame_last50": float(np.mean(per_frame[-50:])),
         "finalize_s": run.finalize_s,
     }
-    ev = evaluate_queries(gt, map_to_reference(gt, run.keyframe_trajectory), outcomes)
+    align = map_to_reference(gt, run.keyframe_trajectory)
+    ev = evaluate_queries(gt, align, outcomes)
     row.update(ev.summary())
     row["ms_per_query"] = 1000 * float(np.mean([q.seconds for q in outcomes[1:] or outcomes]))  # first one warms up
     row["ms_per_query_onnx"] = onnx_ms
-    row["confidence"] = _confidence_table(ev, outcomes)
+    row["confidence"] = _confidence_table(gt, align, outcomes)
     return row, outcomes
 
 
@@ -149,12 +152,14 @@ def _onnx_query_ms(scene_map: SceneMap, split: HoldoutSplit, cfg) -> float:
     return 1000 * float(np.mean(seconds[1:] or seconds))
 
 
-def _confidence_table(ev, outcomes: list[QueryOutcome]) -> list[dict]:
-    """Per returned query: inliers, λ, error — for calibrating the "not found" threshold."""
+def _confidence_table(reference, ref_from_map_44: np.ndarray, outcomes: list[QueryOutcome]) -> list[dict]:
+    """Per query with a pose (returned or rejected by the λ gate): inliers, λ, error — for
+    calibrating the "not found" threshold below the gate too (``benchmarks/confidence.py``)."""
+    posed = [q for q in outcomes if q.inliers > 0 and reference.pose_near(q.timestamp, DEFAULT_MAX_DT_S) is not None]
+    ev = evaluate_queries(reference, ref_from_map_44, [replace(q, success=True) for q in posed])
     return [
-        {"inliers": q.inliers, "ratio": q.inlier_ratio, "t_err_m": float(te), "r_err_deg": float(re)}
-        for q, te, re in zip(outcomes, ev.trans_err_m_Q, ev.rot_err_deg_Q)
-        if q.success
+        {"returned": q.success, "inliers": q.inliers, "ratio": q.inlier_ratio, "t_err_m": float(te), "r_err_deg": float(re)}
+        for q, te, re in zip(posed, ev.trans_err_m_Q, ev.rot_err_deg_Q)
     ]
 
 
@@ -205,6 +210,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds S, S+1, ... (held-out checks on unseen seeds)")
     ap.add_argument("--max-frames", type=int, default=None, help="first N frames (synthetic: N frames; default 300 / all)")
     ap.add_argument("--holdout-every", type=int, default=10)
     ap.add_argument("--baseline-stride", type=int, default=2, help="baseline maps every S-th mapping frame")
@@ -235,12 +241,12 @@ def main() -> None:
             print(f"# skipping {scene}: {SHARED / scene} absent", file=sys.stderr)
             continue
         ours_rows, base_rows, small_rows = [], [], []
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             split = HoldoutSplit(make_sequence(scene, args.max_frames, seed, args.gt_depth_sync), args.holdout_every)
             row, _ = ours(split, seed, args.save_maps / f"{scene}-s{seed}" if args.save_maps else None, parse_overrides(args.set))
             ours_rows.append(row)
             print_row(scene, f"ours seed {seed}", row)
-            if not args.no_baseline and seed == 0:  # the baseline's map is built from ground truth: one seed
+            if not args.no_baseline and seed == args.first_seed:  # the baseline's map is built from ground truth: one seed
                 base_rows.append(baseline(split, None, args.baseline_stride, seed))
                 print_row(scene, "keypoint map", base_rows[-1])
                 small_rows.append(baseline(split, args.baseline_bytes, args.baseline_stride, seed))

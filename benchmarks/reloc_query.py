@@ -6,6 +6,7 @@ prints, per variant, the inlier counts of right and wrong returned poses, to pla
 threshold.
 
     python benchmarks/reloc_query.py MAPS_DIR [--hypotheses 64 256 1024] [--max-points 1024 4096]
+        [--threshold-m 0.10 0.05] [--refine-threshold-m 0 0.05]
 """
 
 from __future__ import annotations
@@ -35,9 +36,12 @@ def main() -> None:
     ap.add_argument("--hypotheses", type=int, nargs="+", default=[64, 256, 1024])
     ap.add_argument("--max-points", type=int, nargs="+", default=[1024])
     ap.add_argument("--threshold-m", type=float, nargs="+", default=[0.10])
+    ap.add_argument(
+        "--refine-threshold-m", type=float, nargs="+", default=[0.0], help="refinement inliers on the map's points (0 = τ)"
+    )
     ap.add_argument("--max-frames", type=int, default=None)
     args = ap.parse_args()
-    print("map | H | points | τ cm | R@5 % | R@10 % | returned | wrong | min inl right | max inl wrong | ms ransac")
+    print("map | H | points | τ cm | refine cm | R@5 % | R@10 % | returned | wrong | min inl right | max inl wrong | ms ransac")
     for d in sorted(p for p in args.maps.iterdir() if (p / "map.acemap").is_file()):
         scene, seed = d.name.rsplit("-s", 1)
         seq = make_sequence(scene, args.max_frames, int(seed))
@@ -50,8 +54,10 @@ def main() -> None:
         base = scene_map.ransac
         for h in args.hypotheses:
             for m in args.max_points:
-                for tau in args.threshold_m:
-                    scene_map.ransac = replace(base, hypotheses=h, max_points=m, inlier_threshold_m=tau)
+                for tau, refine in [(t, r) for t in args.threshold_m for r in args.refine_threshold_m]:
+                    scene_map.ransac = replace(
+                        base, hypotheses=h, max_points=m, inlier_threshold_m=tau, map_refine_threshold_m=refine
+                    )
                     scene_map.generator.manual_seed(0)
                     out = []
                     for f in feats:
@@ -67,7 +73,7 @@ def main() -> None:
                     inl = np.array([q.inliers for q in out])
                     right = ev.returned_Q & ~ev.wrong_Q
                     print(
-                        f"{d.name} | {h} | {m} | {100 * tau:.0f} | {100 * s['recall_5cm_5deg']:.1f} | {100 * s['recall_10cm_10deg']:.1f}"
+                        f"{d.name} | {h} | {m} | {100 * tau:.0f} | {100 * refine:.0f} | {100 * s['recall_5cm_5deg']:.1f} | {100 * s['recall_10cm_10deg']:.1f}"
                         f" | {s['returned']}/{s['queries']} | {s['wrong_returned']}"
                         f" | {inl[right].min() if right.any() else '-'} | {inl[ev.wrong_Q].max() if ev.wrong_Q.any() else '-'}"
                         f" | {1000 * np.mean([q.seconds for q in out]):.1f}",

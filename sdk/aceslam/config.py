@@ -32,6 +32,9 @@ QUERY_REFINE_ITERATIONS = 5
 # Ray-weighted refinement steps against a finished map (the keyframes' final relocalization,
 # queries); tracking keeps RansacConfig.ray_iterations: docs/design.md#query_ray_iterations
 QUERY_RAY_ITERATIONS = 0
+# A query's pose is returned only at this inlier ratio λ or more ("not found" below; SLAM keeps
+# RansacConfig.min_inlier_ratio): a wrong pose is worse than none: docs/design.md#query_min_inlier_ratio
+QUERY_MIN_INLIER_RATIO = 0.20
 
 
 def _choice(value: str, choices: tuple[str, ...], what: str) -> None:

@@ -218,5 +218,5 @@ class Localizer:
         cam_from_world[:3, 3] = tvec.ravel()
         world_from_cam = np.linalg.inv(cam_from_world)
         ratio = inliers / m
-        success = inliers >= self.ransac.min_inliers and ratio >= self.ransac.min_inlier_ratio
+        success = inliers >= self.ransac.min_inliers and ratio >= self.settings.pnp_min_inlier_ratio
         return success, world_from_cam, ratio, inliers

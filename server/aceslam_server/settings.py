@@ -14,7 +14,7 @@ from typing import Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from aceslam.config import QUERY_RAY_ITERATIONS, QUERY_REFINE_ITERATIONS
+from aceslam.config import QUERY_MIN_INLIER_RATIO, QUERY_RAY_ITERATIONS, QUERY_REFINE_ITERATIONS
 
 from . import AceSlamServerError
 
@@ -43,7 +43,7 @@ class Settings(BaseSettings):
     max_features: int = Field(default=16384, ge=1, le=16384)
     compute_workers: int = Field(default=2, ge=1, le=64, description="localize jobs run at once (threads)")
     torch_threads: int | None = Field(default=None, ge=1, description="torch intra-op threads (serve only)")
-    # RANSAC: the SDK's query defaults (RansacConfig, QUERY_REFINE_ITERATIONS, QUERY_RAY_ITERATIONS); a fixed seed
+    # RANSAC: the SDK's query defaults (RansacConfig, QUERY_*_ITERATIONS, QUERY_MIN_INLIER_RATIO); a fixed seed
     # makes a query's answer reproducible
     ransac_seed: int = 0
     ransac_hypotheses: int = Field(default=64, ge=1, le=4096)
@@ -52,8 +52,9 @@ class Settings(BaseSettings):
     ransac_refine_iterations: int = Field(default=QUERY_REFINE_ITERATIONS, ge=1, le=100)
     ransac_ray_iterations: int = Field(default=QUERY_RAY_ITERATIONS, ge=0, le=20)
     min_inliers: int = Field(default=12, ge=3)
-    min_inlier_ratio: float = Field(default=0.10, ge=0.0, le=1.0)
-    # RGB-only queries: OpenCV solvePnPRansac
+    min_inlier_ratio: float = Field(default=QUERY_MIN_INLIER_RATIO, ge=0.0, le=1.0)
+    # RGB-only queries: OpenCV solvePnPRansac (its λ is a share of reprojection inliers, gated apart)
+    pnp_min_inlier_ratio: float = Field(default=0.10, ge=0.0, le=1.0)
     pnp_reprojection_px: float = Field(default=8.0, gt=0.0)
     pnp_iterations: int = Field(default=200, ge=1, le=100000)
     # CUDA: concurrent queries on one map share one head forward pass (see compute.py)

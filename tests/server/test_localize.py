@@ -138,3 +138,15 @@ def test_micro_batched_queries_give_the_same_poses(env_factory, trained_map):
     count = float(next(line.split()[-1] for line in text.splitlines() if line.startswith("aceslam_localize_batch_size_count")))
     total = float(next(line.split()[-1] for line in text.splitlines() if line.startswith("aceslam_localize_batch_size_sum")))
     assert total == len(bodies) and count < len(bodies)  # some queries shared a forward pass
+
+
+def test_the_server_gates_queries_as_the_sdk_does():
+    """RGB-D answers use the SDK's query gate on λ (docs/design.md#query_min_inlier_ratio);
+    RGB-only PnP keeps its own, since its λ counts reprojection inliers."""
+    from aceslam.config import QUERY_MIN_INLIER_RATIO
+    from aceslam_server.compute import Localizer
+    from aceslam_server.settings import Settings
+
+    settings = Settings()
+    assert settings.min_inlier_ratio == QUERY_MIN_INLIER_RATIO and settings.pnp_min_inlier_ratio == 0.10
+    assert Localizer(settings, torch.device("cpu")).ransac.min_inlier_ratio == QUERY_MIN_INLIER_RATIO

@@ -18,7 +18,14 @@ from aceslam.artifact.keys import default_user_key, load_private_key, load_trust
 from aceslam.artifact.model import MapArtifact, build_artifact
 from aceslam.artifact.read import check_extractor, load_map_file
 from aceslam.artifact.write import save_map
-from aceslam.config import QUERY_RAY_ITERATIONS, QUERY_REFINE_ITERATIONS, FeatureConfig, FeatureKind, RansacConfig
+from aceslam.config import (
+    QUERY_MIN_INLIER_RATIO,
+    QUERY_RAY_ITERATIONS,
+    QUERY_REFINE_ITERATIONS,
+    FeatureConfig,
+    FeatureKind,
+    RansacConfig,
+)
 from aceslam.device import resolve_device
 from aceslam.features.extractors import Extractor, FrameFeatures, build_extractor
 from aceslam.io.camera import Intrinsics, RGBDFrame
@@ -82,7 +89,11 @@ class SceneMap:
         kind = _EXTRACTOR_KIND.get(artifact.extractor.id, "xfeat")
         scale = float(artifact.training_stats.get("feature_scale", 0.5))
         self.feature_config = feature_config or FeatureConfig(kind=kind, scale=scale)
-        self.ransac = ransac or RansacConfig(refine_iterations=QUERY_REFINE_ITERATIONS, ray_iterations=QUERY_RAY_ITERATIONS)
+        self.ransac = ransac or RansacConfig(
+            refine_iterations=QUERY_REFINE_ITERATIONS,
+            ray_iterations=QUERY_RAY_ITERATIONS,
+            min_inlier_ratio=QUERY_MIN_INLIER_RATIO,
+        )
         self.generator = torch.Generator().manual_seed(seed)
         # the depth sensor's fixed pattern, as the map's keyframes were corrected (queries from that sensor)
         self.depth_correction = DepthCorrection.from_stats(artifact.training_stats)

@@ -182,3 +182,24 @@ def test_inflated_depth_noise_resists_a_fixed_depth_error_pattern():
 
     with pytest.raises(ConfigError):
         RansacConfig(ray_noise_inflation=0.0)
+
+
+def test_queries_gate_lambda_above_tracking_so_a_weakly_explained_view_is_not_found():
+    """docs/design.md#query_min_inlier_ratio: 15% right correspondences is a pose for SLAM's
+    RANSAC (gate 0.10) and "not found" for a query against a finished map (gate 0.20)."""
+    import dataclasses
+
+    from aceslam.artifact.maps import SceneMap
+    from aceslam.artifact.model import build_artifact
+    from aceslam.config import QUERY_MIN_INLIER_RATIO, HeadConfig
+    from aceslam.reloc.heads import build_head
+
+    cam, world, T = _scene(21, n=1000, outlier_frac=0.85)
+    tracking = ransac_pose(cam, world, RansacConfig(hypotheses=2048), torch.Generator().manual_seed(0))
+    d = invert_pose(T) @ tracking.world_from_cam
+    assert tracking.success and 0.12 < tracking.inlier_ratio < 0.18 and np.linalg.norm(d[:3, 3]) < 0.02
+    art = build_artifact(build_head(8, HeadConfig()), "xfeat-dense", "0" * 64, 8, {"feature_scale": 0.5})
+    query_cfg = SceneMap(art, torch.device("cpu")).ransac
+    assert query_cfg.min_inlier_ratio == QUERY_MIN_INLIER_RATIO > RansacConfig().min_inlier_ratio
+    query = ransac_pose(cam, world, dataclasses.replace(query_cfg, hypotheses=2048), torch.Generator().manual_seed(0))
+    assert not query.success and abs(query.inlier_ratio - tracking.inlier_ratio) < 0.03
