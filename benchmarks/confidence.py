@@ -2,10 +2,9 @@
 
 Reads the per-query confidence tables that ``benchmarks/reloc.py --json FILE`` writes (every
 posed query's inlier count, inlier ratio λ and error against ground truth, also those the
-product's gate rejected) and prints, per
-scene and over all runs pooled, what each λ threshold would return: queries returned, recall at
-5 cm / 5° and 10 cm / 10° (over all queries, misses included), and wrong poses (> 25 cm or 10°),
-the worst outcome for an AR app. No SLAM runs here: the thresholds only gate poses already found.
+product's gate rejected) and prints, per scene and over all runs pooled, what each λ threshold
+would return: queries returned, recall at 5 cm / 5° and 10 cm / 10° (over all queries, misses
+included), and wrong poses (> 25 cm or 10°), the worst outcome for an AR app. No SLAM runs here: the thresholds only gate poses already found.
 
     python benchmarks/confidence.py RUN.json [RUN.json ...] [--thresholds 0.10 0.12 0.15 0.20]
 """
