@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +70,14 @@ def add_map_commands(sub: argparse._SubParsersAction, formatter: type[argparse.H
         help="query exactly the frames whose timestamps this file lists, one per line (e.g. a run's holdout.txt)",
     )
     rel.add_argument("--every", type=int, default=1, metavar="K", help="without --frames: query every K-th frame")
+    rel.add_argument(
+        "--min-inlier-ratio",
+        type=float,
+        default=None,
+        metavar="λ",
+        help="return a pose only at this inlier ratio or more, else 'not found' (default: the SDK's query gate, "
+        "0.20; higher trades recall for fewer wrong poses: docs/design.md#query_min_inlier_ratio)",
+    )
     rel.add_argument(
         "--keyframes",
         type=Path,
@@ -159,8 +168,12 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
         raise InputError("--every must be at least 1")
     if args.frames is not None and (args.every != 1 or args.exclude is not None):
         raise InputError("--frames lists the queries itself: it does not combine with --every or --exclude")
+    if args.min_inlier_ratio is not None and not 0.0 <= args.min_inlier_ratio <= 1.0:
+        raise InputError(f"--min-inlier-ratio is a share in [0, 1], got {args.min_inlier_ratio}")
     trusted = args.trusted if args.trusted else _own_public_keys()
     scene_map = load_map(args.map, trusted, allow_unsigned=args.allow_unsigned, device=args.device)
+    if args.min_inlier_ratio is not None:
+        scene_map.ransac = replace(scene_map.ransac, min_inlier_ratio=args.min_inlier_ratio)
     seq = TumSequence(args.tum, max_frames=args.max_frames)
     frame_stamps = seq.timestamps_F
     skipped = 0
@@ -188,6 +201,7 @@ def cmd_relocalize(args: argparse.Namespace) -> int:
         "queries": len(outcomes),
         "failed": len(outcomes) - len(ok),
         "excluded": skipped,
+        "min_inlier_ratio": scene_map.ransac.min_inlier_ratio,
         "ms_per_query": 1000 * float(np.mean([q.seconds for q in outcomes])) if outcomes else None,
     }
     if seq.ground_truth is not None and outcomes:

@@ -179,3 +179,23 @@ def test_relocalize_frames_list_errors_are_one_line(keys_dir, tmp_path, capsys):
         assert main(base + ["--frames", str(tmp_path / frames)]) == 2
         assert needle in _one_line(capsys.readouterr().err)
     assert not (tmp_path / "o" / "summary.json").exists()  # nothing half-written
+
+
+def test_relocalize_takes_its_gate_on_lambda_and_refuses_a_bad_one(keys_dir, tmp_path, capsys):
+    """``--min-inlier-ratio``: the default is the SDK's query gate, a stricter one reaches the
+    queries and is recorded; a value outside [0, 1] is a one-line error and writes nothing."""
+    from aceslam.config import QUERY_MIN_INLIER_RATIO
+
+    seq = write_tum_sequence(SyntheticSequence(preset("tiny")), tmp_path / "seq", max_frames=4)
+    m = _map_file(tmp_path / "m.acemap", keys_dir / "signing_key.pem")
+    base = ["relocalize", "--map", str(m), "--tum", str(seq), "--trusted", str(keys_dir / "signing_key.pub")]
+    assert main(base + ["--out", str(tmp_path / "d")]) == 0
+    assert json.loads((tmp_path / "d" / "summary.json").read_text())["min_inlier_ratio"] == QUERY_MIN_INLIER_RATIO
+    assert main(base + ["--out", str(tmp_path / "s"), "--min-inlier-ratio", "1.0"]) == 0
+    strict = json.loads((tmp_path / "s" / "summary.json").read_text())
+    assert strict["min_inlier_ratio"] == 1.0 and strict["failed"] == strict["queries"] == 4
+    capsys.readouterr()
+    for bad in ("1.5", "-0.1"):
+        assert main(base + ["--out", str(tmp_path / "b"), "--min-inlier-ratio", bad]) == 2
+        assert "--min-inlier-ratio" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "b").exists()
