@@ -19,13 +19,16 @@ from aceslam.errors import ConfigError
 #: offline runs correct their online poses with the live pose graph; real time does not: its edges
 #: cost map steps there (docs/design.md#backend.live)
 OFFLINE_BACKEND = {"live": True}
+#: offline, 10 failed frames in a row (not 3) before one is taken at the last pose: views filled by
+#: people stay out of the map (docs/design.md#tracking.max_consecutive_failures; real time keeps 3)
+OFFLINE_TRACKING = {"max_consecutive_failures": 10}
 
 
 def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
     """The CPU default. In real time, a cheaper head and relocalization buy map steps; offline,
     where steps are not scarce, the default (grid 16) head is kept (docs/design.md#presets)."""
     if mode == "offline":
-        return SlamConfig(preset="cpu-fast", mode="offline").with_overrides(backend=OFFLINE_BACKEND)
+        return SlamConfig(preset="cpu-fast", mode="offline").with_overrides(backend=OFFLINE_BACKEND, tracking=OFFLINE_TRACKING)
     return SlamConfig(preset="cpu-fast").with_overrides(
         head={"grid": 8},  # half the map step and relocalization cost: twice the steps
         ransac={"prior_accept_ratio": 0.3},

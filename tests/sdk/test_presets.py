@@ -24,3 +24,11 @@ def test_every_preset_builds_and_an_unknown_name_is_a_config_error():
         assert preset_config(name, "cpu", "offline").preset == name
     with pytest.raises(ConfigError, match="unknown preset"):
         preset_config("crowded", "cpu", "offline")
+
+
+def test_offline_waits_ten_failed_frames_before_taking_one_real_time_three():
+    """docs/design.md#tracking.max_consecutive_failures: offline the views filled by people stay
+    out of the map longer; real time keeps the SDK default."""
+    assert preset_config("cpu-fast", "cpu", "offline").tracking.max_consecutive_failures == 10
+    assert preset_config("crowd", "cpu", "offline").tracking.max_consecutive_failures == 10
+    assert preset_config("cpu-fast", "cpu", "realtime").tracking.max_consecutive_failures == 3
