@@ -30,19 +30,25 @@ from aceslam.slam.runner import run_slam  # noqa: E402
 from backend_ab import copy_system, judge  # noqa: E402
 from reloc import add_scene_args, make_sequence  # noqa: E402
 
-# name -> (head overrides or None for the streamed head, finalize overrides)
+# name -> (head overrides or None for the streamed head, finalize overrides); "-4k" etc. are exact
+# step counts, "per-kf-N" the offline presets' rule (N steps per keyframe from 4,000 up)
+FIXED = {"steps_per_keyframe": 0}
 VARIANTS: dict[str, tuple[dict | None, dict]] = {
-    "streamed-4k": (None, {}),
-    "streamed-12k": (None, {"steps": 12000}),
-    "streamed-4k-lr0.01": (None, {"lr_ratio": 0.01}),
-    "streamed-4k-lr0.001": (None, {"lr_ratio": 0.001}),
-    "streamed-1k-b1024": (None, {"steps": 1000, "batch_size": 1024}),
-    "streamed-4k-b1024": (None, {"batch_size": 1024}),
-    "streamed-4k-b1024-lr0.01": (None, {"batch_size": 1024, "lr_ratio": 0.01}),
-    "fresh-128x16-12k": ({}, {"steps": 12000}),
-    "fresh-256x16-12k": ({"hidden": 256}, {"steps": 12000}),
-    "fresh-128x24-12k": ({"grid": 24}, {"steps": 12000}),
-    "fresh-128x32-12k": ({"grid": 32}, {"steps": 12000}),
+    "streamed-4k": (None, FIXED),
+    "streamed-8k": (None, {**FIXED, "steps": 8000}),
+    "streamed-12k": (None, {**FIXED, "steps": 12000}),
+    "streamed-16k": (None, {**FIXED, "steps": 16000}),
+    "streamed-per-kf-50": (None, {"steps_per_keyframe": 50}),
+    "streamed-per-kf-80": (None, {"steps_per_keyframe": 80}),
+    "streamed-4k-lr0.01": (None, {**FIXED, "lr_ratio": 0.01}),
+    "streamed-4k-lr0.001": (None, {**FIXED, "lr_ratio": 0.001}),
+    "streamed-1k-b1024": (None, {**FIXED, "steps": 1000, "batch_size": 1024}),
+    "streamed-4k-b1024": (None, {**FIXED, "batch_size": 1024}),
+    "streamed-4k-b1024-lr0.01": (None, {**FIXED, "batch_size": 1024, "lr_ratio": 0.01}),
+    "fresh-128x16-12k": ({}, {**FIXED, "steps": 12000}),
+    "fresh-256x16-12k": ({"hidden": 256}, {**FIXED, "steps": 12000}),
+    "fresh-128x24-12k": ({"grid": 24}, {**FIXED, "steps": 12000}),
+    "fresh-128x32-12k": ({"grid": 32}, {**FIXED, "steps": 12000}),
 }
 
 
@@ -62,9 +68,11 @@ def main() -> None:
     args = ap.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
     print(f"# offline, every {args.holdout_every}-th frame held out; pose graph once, then each variant refits the map")
-    print("scene | seed | variant | kf ATE cm | R@5 % | R@10 % | median cm | wrong | map KB | refit s | ms RANSAC")
+    print(
+        "scene | seed | variant | keyframes | steps | kf ATE cm | R@5 % | R@10 % | median cm | wrong | map KB | refit s | ms RANSAC"
+    )
     for scene in args.scenes:
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
             full = preset_config(None, mode="offline").with_overrides(seed=seed)
             torch.manual_seed(seed)
@@ -82,11 +90,11 @@ def main() -> None:
                     with_head(system, cfg)
                 torch.manual_seed(seed)
                 t0 = time.perf_counter()
-                system.finalize()
+                steps = system.finalize()
                 refit_s = time.perf_counter() - t0
                 r = judge(system, split, queries)
                 print(
-                    f"{scene} | {seed} | {name} | {r['ate_cm']:.2f} | {r['r5']:.1f} | {r['r10']:.1f} | {r['med_cm']:.1f}"
+                    f"{scene} | {seed} | {name} | {len(system.keyframes)} | {steps} | {r['ate_cm']:.2f} | {r['r5']:.1f} | {r['r10']:.1f} | {r['med_cm']:.1f}"
                     f" | {r['wrong']} | {r['kb']:.0f} | {refit_s:.1f} | {r['ms_ransac']:.0f}",
                     flush=True,
                 )

@@ -213,7 +213,9 @@ class MappingConfig:
 class FinalizeConfig:
     """The refit over all keyframes after the last frame (docs/design.md#finalize)."""
 
-    steps: int = 4000  # map steps over all keyframes at their poses (0 = no finalize)
+    steps: int = 4000  # the fewest map steps over all keyframes at their poses (0 = no finalize)
+    steps_per_keyframe: int = 0  # more for more keyframes: this many each, from ``steps`` up (0 = ``steps`` exactly)
+    max_steps: int = 20000  # ``steps_per_keyframe`` adds steps up to this many (bounds the refit's time)
     lr_ratio: float = 0.1  # the learning rate decays linearly to this share of its value
     batch_size: int = 0  # features per finalize step (0 = mapping.batch_size)
     refine_threshold_m: float = 0.05  # the keyframes relocalized against the final map refine on points this close, m (0 = τ)
@@ -221,10 +223,20 @@ class FinalizeConfig:
     def __post_init__(self) -> None:
         if self.steps < 0 or not 0.0 < self.lr_ratio <= 1.0:
             raise ConfigError(f"finalize steps must be >= 0 and lr_ratio in (0, 1], got {self.steps}, {self.lr_ratio}")
+        if self.steps_per_keyframe < 0 or self.max_steps < 0:
+            raise ConfigError(
+                f"finalize.steps_per_keyframe and max_steps must be >= 0, got {self.steps_per_keyframe}, {self.max_steps}"
+            )
         if self.batch_size < 0:
             raise ConfigError(f"finalize.batch_size must be >= 0, got {self.batch_size}")
         if self.refine_threshold_m < 0:
             raise ConfigError(f"finalize.refine_threshold_m must be >= 0, got {self.refine_threshold_m}")
+
+    def total_steps(self, num_keyframes: int) -> int:
+        """Map steps of the refit over ``num_keyframes`` keyframes (0 when finalizing is off)."""
+        if self.steps == 0 or num_keyframes == 0:
+            return 0
+        return max(self.steps, min(self.max_steps, self.steps_per_keyframe * num_keyframes))
 
 
 @dataclass(frozen=True)

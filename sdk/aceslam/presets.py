@@ -22,13 +22,18 @@ OFFLINE_BACKEND = {"live": True}
 #: offline, 10 failed frames in a row (not 3) before one is taken at the last pose: views filled by
 #: people stay out of the map (docs/design.md#tracking.max_consecutive_failures; real time keeps 3)
 OFFLINE_TRACKING = {"max_consecutive_failures": 10}
+#: offline, the final refit takes 80 map steps per keyframe from 4,000 up to 20,000: a long session's
+#: map is not left under-trained (docs/design.md#finalize.steps_per_keyframe; real time keeps 4,000)
+OFFLINE_FINALIZE = {"steps_per_keyframe": 80}
 
 
 def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
     """The CPU default. In real time, a cheaper head and relocalization buy map steps; offline,
     where steps are not scarce, the default (grid 16) head is kept (docs/design.md#presets)."""
     if mode == "offline":
-        return SlamConfig(preset="cpu-fast", mode="offline").with_overrides(backend=OFFLINE_BACKEND, tracking=OFFLINE_TRACKING)
+        return SlamConfig(preset="cpu-fast", mode="offline").with_overrides(
+            backend=OFFLINE_BACKEND, tracking=OFFLINE_TRACKING, finalize=OFFLINE_FINALIZE
+        )
     return SlamConfig(preset="cpu-fast").with_overrides(
         head={"grid": 8},  # half the map step and relocalization cost: twice the steps
         ransac={"prior_accept_ratio": 0.3},
@@ -41,6 +46,7 @@ def gpu(mode: Mode = "realtime") -> SlamConfig:
     """CUDA: full-resolution features, larger batches and windows (not measured on a GPU yet)."""
     return SlamConfig(preset="gpu", device="cuda", mode=mode).with_overrides(
         backend=OFFLINE_BACKEND if mode == "offline" else {},
+        finalize=OFFLINE_FINALIZE if mode == "offline" else {},
         features={"scale": 1.0, "num_threads": 1},
         head={"hidden": 256},
         ransac={"hypotheses": 256, "max_points": 4096},
@@ -52,6 +58,7 @@ def accurate(mode: Mode = "offline") -> SlamConfig:
     """Offline quality: full-resolution features, more cycles per frame."""
     return SlamConfig(preset="accurate", mode=mode).with_overrides(
         backend=OFFLINE_BACKEND if mode == "offline" else {},
+        finalize=OFFLINE_FINALIZE if mode == "offline" else {},
         features={"scale": 1.0},
         mapping={"offline_cycles_per_frame": 4},
     )

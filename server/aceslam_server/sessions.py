@@ -75,7 +75,8 @@ def session_config(settings: Settings, start: StartMessage, device_type: str) ->
         device=device_type, seed=start.seed, features={"scale": start.feature_scale}
     )
     if settings.session_final_steps is not None:
-        config = config.with_overrides(finalize={"steps": settings.session_final_steps})
+        steps = settings.session_final_steps  # exactly this many, however many keyframes
+        config = config.with_overrides(finalize={"steps": steps, "steps_per_keyframe": 0})
     return config
 
 

@@ -32,3 +32,12 @@ def test_offline_waits_ten_failed_frames_before_taking_one_real_time_three():
     assert preset_config("cpu-fast", "cpu", "offline").tracking.max_consecutive_failures == 10
     assert preset_config("crowd", "cpu", "offline").tracking.max_consecutive_failures == 10
     assert preset_config("cpu-fast", "cpu", "realtime").tracking.max_consecutive_failures == 3
+
+
+def test_offline_refits_long_sessions_with_more_steps_real_time_a_fixed_count():
+    """docs/design.md#finalize.steps_per_keyframe: 80 steps per keyframe from 4,000 up, offline only."""
+    for name in ("cpu-fast", "crowd", "accurate", "gpu"):
+        offline = preset_config(name, "cpu", "offline").finalize
+        assert offline.total_steps(40) == 4000 and offline.total_steps(190) == 15200, name
+        assert offline.total_steps(10_000) == offline.max_steps == 20000, name
+    assert preset_config("cpu-fast", "cpu", "realtime").finalize.total_steps(190) == 4000

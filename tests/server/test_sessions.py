@@ -25,6 +25,10 @@ def test_the_client_sets_seed_scale_and_preset_over_the_server_default(tmp_path)
 def test_the_server_caps_the_final_refit(tmp_path):
     config = session_config(Settings(data_dir=tmp_path, session_final_steps=500), _start(preset="cpu-fast"), "cpu")
     assert config.finalize.steps == 500 and config.mapping == preset_config("cpu-fast", "cpu").mapping
+    # exactly that many, also with a preset that adds steps per keyframe
+    capped = session_config(Settings(data_dir=tmp_path, session_final_steps=500), _start(preset="accurate"), "cpu")
+    assert preset_config("accurate", "cpu").finalize.total_steps(300) > 4000
+    assert capped.finalize.total_steps(300) == 500
     with pytest.raises(ValueError):
         Settings(data_dir=tmp_path, session_final_steps=-1)
 

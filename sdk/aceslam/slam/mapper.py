@@ -135,15 +135,16 @@ class Mapper:
 
     def finalize(self, keyframes: list[Keyframe], progress: StepsFn | None = None) -> int:
         """Refit the map to every keyframe at its current (fixed) pose after the last frame:
-        ``finalize.steps`` map steps in cycles of ``steps_per_cycle`` over all keyframes, the
-        learning rate decaying linearly to ``finalize.lr_ratio`` of its value. The windowed
-        cycles favour new keyframes, so older ones are partly forgotten by the map that
-        relocalizes them; this pass trains all of them evenly. Returns the steps taken (the
+        ``finalize.total_steps(len(keyframes))`` map steps in cycles of ``steps_per_cycle`` over
+        all keyframes, the learning rate decaying linearly to ``finalize.lr_ratio`` of its value.
+        The windowed cycles favour new keyframes, so older ones are partly forgotten by the map
+        that relocalizes them; this pass trains all of them evenly. Returns the steps taken (the
         optimiser's rate is restored)."""
         fcfg, per_cycle = self.config.finalize, self.config.mapping.steps_per_cycle
-        if not keyframes or fcfg.steps <= 0:
+        total = fcfg.total_steps(len(keyframes))
+        if total <= 0:
             return 0
-        chunks = max(1, int(np.ceil(fcfg.steps / per_cycle)))
+        chunks = max(1, int(np.ceil(total / per_cycle)))
         base = [g["lr"] for g in self.optimizer.param_groups]
         try:
             for c in range(chunks):

@@ -114,6 +114,40 @@ def test_finalize_trains_every_keyframe_then_restores_the_learning_rate():
     assert system.finalize() == 0
 
 
+def test_finalize_takes_more_steps_for_more_keyframes_up_to_its_cap():
+    system = _system(refine_global=False)
+    mapper, n = system.mapper, len(system.keyframes)
+    assert n >= 2
+    over = {"mapping": {"steps_per_cycle": 4}}
+    # 16 per keyframe from 8 up: 16 n steps (whole cycles of 4)
+    mapper.config = mapper.config.with_overrides(**over, finalize={"steps": 8, "steps_per_keyframe": 16})
+    before = system.map_steps_done
+    assert system.finalize() == 16 * n == system.map_steps_done - before
+    # capped: never more than max_steps from the per-keyframe rule, never fewer than steps
+    mapper.config = mapper.config.with_overrides(**over, finalize={"steps": 8, "steps_per_keyframe": 16, "max_steps": 12})
+    assert system.finalize() == 12
+    mapper.config = mapper.config.with_overrides(**over, finalize={"steps": 20, "steps_per_keyframe": 16, "max_steps": 12})
+    assert system.finalize() == 20
+
+
+@pytest.mark.parametrize(
+    ("steps", "per_keyframe", "cap", "keyframes", "total"),
+    [
+        (4000, 50, 20000, 0, 0),
+        (4000, 50, 20000, 10, 4000),
+        (4000, 50, 20000, 190, 9500),
+        (4000, 50, 20000, 1000, 20000),
+        (0, 50, 20000, 190, 0),
+        (4000, 0, 20000, 190, 4000),
+        (30000, 50, 20000, 190, 30000),
+    ],
+)
+def test_finalize_total_steps(steps, per_keyframe, cap, keyframes, total):
+    from aceslam.config import FinalizeConfig
+
+    assert FinalizeConfig(steps=steps, steps_per_keyframe=per_keyframe, max_steps=cap).total_steps(keyframes) == total
+
+
 def test_finalize_batch_size_sets_the_features_per_step():
     system = _system(refine_global=False)
     mapper = system.mapper
@@ -131,6 +165,8 @@ def test_finalize_batch_size_sets_the_features_per_step():
         {"finalize": {"lr_ratio": 0.0}},
         {"finalize": {"lr_ratio": 1.5}},
         {"finalize": {"batch_size": -1}},
+        {"finalize": {"steps_per_keyframe": -1}},
+        {"finalize": {"max_steps": -1}},
         {"tracking": {"motion_model_max_gap_s": -0.1}},
         {"tracking": {"motion_model_max_ratio": 0.0}},
         {"tracking": {"max_consecutive_failures": -1}},
