@@ -124,10 +124,12 @@ def test_negative_edge_refinement_settings_are_config_errors_naming_the_field(fi
         BackendConfig(**{field: -1})
 
 
-def test_a_fixed_depth_pattern_is_found_and_corrected(keyframes_and_truth):
+@pytest.mark.parametrize("rounds", [BackendConfig().depth_calibration_rounds, 3])
+def test_a_fixed_depth_pattern_is_found_and_corrected(keyframes_and_truth, rounds):
     """Depth with a fixed pattern over the image (as Bonn's structured-light sensor has), plus
     noise: the pose graph fits the pattern from its own matches, with no ground truth, and its
-    keyframes land closer to the truth than without the fit."""
+    keyframes land closer to the truth than without the fit (the default's rounds, and more)."""
+    assert rounds >= 1  # the default fits the pattern
     feats, truth = keyframes_and_truth
     pattern = DepthCorrection((0.02, -0.02, 0.1, 0.08, -0.05))  # log depth scale: ~6% in the corners
     sensed = [pattern.applied_to(f) for f in _sensor_depth(feats, 0.0, 0.001)]
@@ -135,9 +137,9 @@ def test_a_fixed_depth_pattern_is_found_and_corrected(keyframes_and_truth):
     ates, fits = {}, {}
     for on in (True, False):
         keyframes = _keyframes(sensed, start)
-        result = PoseGraphBackend(BackendConfig(depth_calibration_rounds=3 if on else 0), RansacConfig(), 0.8, seed=0).optimize(
-            keyframes
-        )
+        result = PoseGraphBackend(
+            BackendConfig(depth_calibration_rounds=rounds if on else 0), RansacConfig(), 0.8, seed=0
+        ).optimize(keyframes)
         assert result is not None
         ates[on], fits[on] = _ate(feats, truth, keyframes), result.depth
     assert fits[False] is None and fits[True] is not None
