@@ -60,7 +60,7 @@ def finish(system, config, split: HoldoutSplit, extractor, with_backend: bool) -
 
 def judge(system, split: HoldoutSplit, queries=None, extractor=None) -> dict:
     """A finished system as a user meets it: keyframe ATE (keyframes relocalized against its map),
-    held-out recall from the saved fp16 artifact, map KB, mean RANSAC ms per query. ``queries``:
+    held-out recall from the saved fp16 artifact, map KB, mean ms per query (with extraction for frames). ``queries``:
     the held-out frames' features, relocalized as they are; None: the held-out RGB-D frames through
     the map's own extraction (``extractor``: the run's) and depth correction, as a user's queries go."""
     gt = split.ground_truth

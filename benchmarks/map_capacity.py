@@ -95,7 +95,7 @@ def main() -> None:
                 r = judge(system, split, queries)
                 print(
                     f"{scene} | {seed} | {name} | {len(system.keyframes)} | {steps} | {r['ate_cm']:.2f} | {r['r5']:.1f} | {r['r10']:.1f} | {r['med_cm']:.1f}"
-                    f" | {r['wrong']} | {r['kb']:.0f} | {refit_s:.1f} | {r['ms_ransac']:.0f}",
+                    f" | {r['wrong']} | {r['kb']:.0f} | {refit_s:.1f} | {r['ms_query']:.0f}",
                     flush=True,
                 )
 
