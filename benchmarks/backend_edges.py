@@ -37,7 +37,7 @@ WRONG_M, WRONG_DEG = 0.05, 3.0
 
 VARIANTS: dict[str, dict] = {
     "default": {},
-    "depth-cal": {"depth_calibration_rounds": 3},  # the depth's fixed pattern fitted (off by default)
+    "depth-cal": {"depth_calibration_rounds": 3},  # the depth's fixed pattern fitted 3 times (default 2)
     "depth-cal-1": {"depth_calibration_rounds": 1},
     "depth-cal-3cm": {"depth_calibration_rounds": 3, "depth_calibration_threshold_m": 0.03},
     "kabsch": {"edge_refine_iterations": 0},  # edges as the 3D–3D RANSAC fits them (before 2026-12-23)

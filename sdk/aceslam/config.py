@@ -255,7 +255,7 @@ class BackendConfig:
     edge_refine_iterations: int = 10  # Gauss–Newton steps on an edge's inliers' reprojection error, both ways (0 = the 3D–3D fit)
     edge_depth_baseline_m: float = 0.3  # that refinement's inverse-depth term, as a stereo baseline, metres (0 = none)
     edge_exact_depth_per_m: float = 0.001  # views whose inverse depths agree this well (robust sigma, 1/m) keep the 3D–3D fit
-    depth_calibration_rounds: int = 1  # fit the depth's fixed pattern on the edges' matches, correct, re-solve (0 = off)
+    depth_calibration_rounds: int = 2  # fit the depth's fixed pattern on the edges' matches, correct, re-solve (0 = off)
     depth_calibration_threshold_m: float = 0.05  # that fit's matches: within this in 3D at the solved poses, m
     depth_calibration_min_points: int = 2000  # and needs this many match directions (else depth as measured)
     sigma_trans_m: float = 0.01  # an edge's translation noise (before the robust kernel), metres
