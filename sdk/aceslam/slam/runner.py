@@ -91,9 +91,11 @@ class SlamRun:
 
     @property
     def posed_trajectory(self) -> Trajectory:
-        """Every frame that got a pose: SLAM's where it tracked the frame, else the arrival pose."""
-        best = {p.timestamp: p.world_from_cam for p in self.camera_poses if p.world_from_cam is not None}
-        best |= {r.timestamp: r.world_from_cam for r in self.online if r.success or r.timestamp not in best}
+        """Every frame that got a pose: the one it got on arrival, else (no arrival pose) SLAM's,
+        which came 0.1–0.3 s later. Why the arrival pose first: it is the one an app drew the frame
+        with, and the trajectory was no worse for it (docs/experiments.md#arrival-poses)."""
+        best = {r.timestamp: r.world_from_cam for r in self.online}  # failed ones: the last pose, as tracked
+        best |= {p.timestamp: p.world_from_cam for p in self.camera_poses if p.world_from_cam is not None}
         stamps = sorted(best)
         return poses_from_list(stamps, [best[t] for t in stamps])
 

@@ -129,6 +129,12 @@ def test_realtime_run_poses_frames_between_slam_frames():
     assert flow and any(p.timestamp not in slam_stamps for p in flow)  # frames SLAM never took got poses
     posed = run.posed_trajectory
     assert len(posed) > len(run.online)
+    # each frame keeps the pose it got on arrival (the one an app drew it with), SLAM's later one
+    # only where it got none
+    arrived = {p.timestamp: p.world_from_cam for p in run.camera_poses if p.world_from_cam is not None}
+    by_time = dict(zip(posed.timestamps_F.tolist(), posed.world_from_cam_F44))
+    assert all(np.array_equal(by_time[t], pose) for t, pose in arrived.items())
+    assert set(by_time) == set(arrived) | {r.timestamp for r in run.online}
     slam_ate = ate_rmse(seq.ground_truth, run.online_trajectory).rmse_m
     assert ate_rmse(seq.ground_truth, posed).rmse_m < slam_ate + 0.02  # flow adds at most 2 cm to SLAM's own error
     summary = camera_rate_summary(run, seq.ground_truth)
