@@ -25,7 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from aceslam.io.holdout import HoldoutSplit  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
 from aceslam.reloc.heads import build_head  # noqa: E402
-from aceslam.slam.mapper import _make_optimizer  # noqa: E402
 from aceslam.slam.runner import run_slam  # noqa: E402
 from backend_ab import copy_system, judge  # noqa: E402
 from reloc import add_scene_args, make_sequence  # noqa: E402
@@ -57,8 +56,7 @@ def with_head(system, config) -> None:
     old = system.head
     head = build_head(old.descriptor_dim, config.head).to(system.device)
     head.set_bounds(old.centre_3)
-    system.head = system.tracker.head = system.moving.head = system.mapper.head = head
-    system.mapper.optimizer = _make_optimizer(head, config.mapping.learning_rate)
+    system.replace_head(head)
 
 
 def main() -> None:

@@ -61,6 +61,11 @@ class Mapper:
         self._prep_rng = np.random.default_rng([config.seed, 1])
         self._prep_generator = torch.Generator(device="cpu").manual_seed(config.seed + 1)
 
+    def replace_head(self, head: SceneHead) -> None:
+        """Train ``head`` from now on, with a fresh optimiser (the old one's moments belong to the old head)."""
+        self.head = head
+        self.optimizer = _make_optimizer(head, self.config.mapping.learning_rate)
+
     def cycle(self, keyframes: list[Keyframe], latest: Keyframe | None, poll: PollFn = _no_poll) -> None:
         """One optimisation cycle. When another thread has prepared the window
         (:meth:`prepare_window`), its relocalizations are applied here instead of being computed."""

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from aceslam.config import QUERY_RAY_ITERATIONS, SlamConfig
+from aceslam.errors import ConfigError
 from aceslam.features.extractors import FrameFeatures
 from aceslam.io.depth_correction import DepthCorrection
 from aceslam.reloc.heads import SceneHead, build_head
@@ -96,6 +97,17 @@ class AceSlam:
         self.previous: Keyframe | None = None  # the usable frame before ``latest`` (motion model)
         # the depth's fixed pattern the pose graph found; the keyframes' points carry it (maps record it)
         self.depth_correction: DepthCorrection | None = None
+
+    def replace_head(self, head: SceneHead) -> None:
+        """Make ``head`` the map from now on, for every part that predicts with it or trains it (a
+        fresh optimiser): e.g. a bigger head refitted from scratch on the finished keyframes.
+        ConfigError when it reads descriptors of another size than the extractor's."""
+        if head.descriptor_dim != self.head.descriptor_dim:
+            raise ConfigError(
+                f"the new head reads {head.descriptor_dim}-d descriptors, the extractor gives {self.head.descriptor_dim}"
+            )
+        self.head = self.tracker.head = self.final_tracker.head = self.moving.head = head
+        self.mapper.replace_head(head)
 
     @property
     def initialized(self) -> bool:

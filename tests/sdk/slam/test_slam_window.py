@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from aceslam.config import SlamConfig
+from aceslam.errors import ConfigError
 from aceslam.features.extractors import FrameFeatures
+from aceslam.reloc.heads import build_head
 from aceslam.reloc.ransac import RelocResult
 from aceslam.slam.mapper import Mapper
 from aceslam.slam.system import AceSlam
@@ -338,3 +340,24 @@ def test_a_view_filled_with_moving_content_waits_only_when_the_camera_was_slow()
     assert run(0.01, 7, 14) == [0, 1, 2, 3, 4, 5, 6, 9, 12, 15, 16]
     # a stretch from frame 2 (0.4 s in): no wait until 0.3 s of speed history (frame 5), then waits
     assert run(0.01, 2, 9) == [0, 1, 2, 3, 4, 7, 10, 11, 12, 13, 14, 15, 16]
+
+
+def test_replaced_head_is_the_map_everywhere():
+    """A head swapped in (a bigger map refitted from scratch) is the one every part predicts with and
+    the only one training moves."""
+    system = _system(refine_global=False)
+    old = system.head
+    new = build_head(old.descriptor_dim, dataclasses.replace(system.config.head, hidden=32))
+    new.set_bounds(old.centre_3)
+    before_old = [p.detach().clone() for p in old.parameters()]
+    before_new = [p.detach().clone() for p in new.parameters()]
+    system.replace_head(new)
+    assert all(
+        h is new for h in (system.head, system.tracker.head, system.final_tracker.head, system.moving.head, system.mapper.head)
+    )
+    system.mapper.map_steps(system.keyframes, 3)
+    assert all(torch.equal(a, b) for a, b in zip(before_old, old.parameters()))
+    assert any(not torch.equal(a, b) for a, b in zip(before_new, new.parameters()))
+    with pytest.raises(ConfigError, match="16-d"):  # another extractor's head: refused, the map kept
+        system.replace_head(build_head(16, system.config.head))
+    assert system.head is new and system.mapper.head is new
