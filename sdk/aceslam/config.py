@@ -219,6 +219,7 @@ class FinalizeConfig:
     lr_ratio: float = 0.1  # the learning rate decays linearly to this share of its value
     batch_size: int = 0  # features per finalize step (0 = mapping.batch_size)
     refine_threshold_m: float = 0.05  # the keyframes relocalized against the final map refine on points this close, m (0 = τ)
+    head_hidden: int = 0  # > 0: the refit trains a new head this wide from scratch (0 = the streamed head, refitted)
 
     def __post_init__(self) -> None:
         if self.steps < 0 or not 0.0 < self.lr_ratio <= 1.0:
@@ -231,6 +232,8 @@ class FinalizeConfig:
             raise ConfigError(f"finalize.batch_size must be >= 0, got {self.batch_size}")
         if self.refine_threshold_m < 0:
             raise ConfigError(f"finalize.refine_threshold_m must be >= 0, got {self.refine_threshold_m}")
+        if self.head_hidden < 0:
+            raise ConfigError(f"finalize.head_hidden must be >= 0, got {self.head_hidden}")
 
     def total_steps(self, num_keyframes: int) -> int:
         """Map steps of the refit over ``num_keyframes`` keyframes (0 when finalizing is off)."""

@@ -25,6 +25,9 @@ OFFLINE_TRACKING = {"max_consecutive_failures": 10}
 #: offline, the final refit takes 80 map steps per keyframe from 4,000 up to 20,000: a long session's
 #: map is not left under-trained (docs/design.md#finalize.steps_per_keyframe; real time keeps 4,000)
 OFFLINE_FINALIZE = {"steps_per_keyframe": 80}
+#: offline on the CPU, the refit trains a new 256-wide head from scratch, from 12,000 steps up: a
+#: closer map of the corrected keyframes for 2.5x the bytes (docs/design.md#finalize.head_hidden)
+CPU_OFFLINE_FINALIZE = {**OFFLINE_FINALIZE, "steps": 12000, "head_hidden": 256}
 
 
 def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
@@ -32,7 +35,7 @@ def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
     where steps are not scarce, the default (grid 16) head is kept (docs/design.md#presets)."""
     if mode == "offline":
         return SlamConfig(preset="cpu-fast", mode="offline").with_overrides(
-            backend=OFFLINE_BACKEND, tracking=OFFLINE_TRACKING, finalize=OFFLINE_FINALIZE
+            backend=OFFLINE_BACKEND, tracking=OFFLINE_TRACKING, finalize=CPU_OFFLINE_FINALIZE
         )
     return SlamConfig(preset="cpu-fast").with_overrides(
         head={"grid": 8},  # half the map step and relocalization cost: twice the steps
@@ -58,7 +61,7 @@ def accurate(mode: Mode = "offline") -> SlamConfig:
     """Offline quality: full-resolution features, more cycles per frame."""
     return SlamConfig(preset="accurate", mode=mode).with_overrides(
         backend=OFFLINE_BACKEND if mode == "offline" else {},
-        finalize=OFFLINE_FINALIZE if mode == "offline" else {},
+        finalize=CPU_OFFLINE_FINALIZE if mode == "offline" else {},
         features={"scale": 1.0},
         mapping={"offline_cycles_per_frame": 4},
     )

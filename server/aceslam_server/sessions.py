@@ -76,7 +76,8 @@ def session_config(settings: Settings, start: StartMessage, device_type: str) ->
     )
     if settings.session_final_steps is not None:
         steps = settings.session_final_steps  # exactly this many, however many keyframes
-        config = config.with_overrides(finalize={"steps": steps, "steps_per_keyframe": 0})
+        # into the streamed head: a capped refit is a quick one, and a new head needs thousands of steps
+        config = config.with_overrides(finalize={"steps": steps, "steps_per_keyframe": 0, "head_hidden": 0})
     return config
 
 

@@ -35,9 +35,13 @@ def test_offline_waits_ten_failed_frames_before_taking_one_real_time_three():
 
 
 def test_offline_refits_long_sessions_with_more_steps_real_time_a_fixed_count():
-    """docs/design.md#finalize.steps_per_keyframe: 80 steps per keyframe from 4,000 up, offline only."""
-    for name in ("cpu-fast", "crowd", "accurate", "gpu"):
+    """docs/design.md#finalize.steps_per_keyframe: 80 steps per keyframe, offline only; on the CPU
+    from 12,000 up into a new 256-wide head (docs/design.md#finalize.head_hidden), on CUDA from
+    4,000 up into the streamed head (already 256 wide)."""
+    for name, least, hidden in (("cpu-fast", 12000, 256), ("crowd", 12000, 256), ("accurate", 12000, 256), ("gpu", 4000, 0)):
         offline = preset_config(name, "cpu", "offline").finalize
-        assert offline.total_steps(40) == 4000 and offline.total_steps(190) == 15200, name
+        assert offline.total_steps(40) == least and offline.total_steps(190) == 15200, name
         assert offline.total_steps(10_000) == offline.max_steps == 20000, name
-    assert preset_config("cpu-fast", "cpu", "realtime").finalize.total_steps(190) == 4000
+        assert offline.head_hidden == hidden, name
+    realtime = preset_config("cpu-fast", "cpu", "realtime").finalize
+    assert realtime.total_steps(190) == 4000 and realtime.head_hidden == 0

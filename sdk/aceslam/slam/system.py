@@ -10,6 +10,7 @@ each frame taken from the stream, ``cycle(poll)`` for one optimisation cycle.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from typing import Protocol
 
@@ -226,8 +227,23 @@ class AceSlam:
         return result
 
     def finalize(self, progress: StepsFn | None = None) -> int:
-        """Refit the map to every keyframe (see :meth:`Mapper.finalize`); returns the steps taken."""
+        """Refit the map to every keyframe (see :meth:`Mapper.finalize`); returns the steps taken.
+        With ``finalize.head_hidden`` the refit trains a new, wider head from scratch instead of
+        the streamed one (docs/design.md#finalize.head_hidden)."""
+        fcfg = self.config.finalize
+        if fcfg.head_hidden and fcfg.total_steps(len(self.keyframes)) > 0:
+            self.replace_head(self._new_head(fcfg.head_hidden))
         return self.mapper.finalize(self.keyframes, progress)
+
+    def _new_head(self, hidden: int) -> SceneHead:
+        """An untrained head ``hidden`` units wide, centred where the streamed one is; seeded
+        from ``config.seed`` without touching the process's random stream."""
+        config = dataclasses.replace(self.config.head, hidden=hidden)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.config.seed + 3)
+            head = build_head(self.head.descriptor_dim, config).to(self.device)
+        head.set_bounds(self.head.centre_3)
+        return head
 
     def relocalize(self, feats: FrameFeatures, prior_world_from_cam: np.ndarray | None = None) -> RelocResult:
         """Pose of any frame against the current map (no matches, all features)."""

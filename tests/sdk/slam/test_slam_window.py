@@ -132,6 +132,26 @@ def test_finalize_takes_more_steps_for_more_keyframes_up_to_its_cap():
     assert system.finalize() == 20
 
 
+def test_finalize_with_head_hidden_fits_a_new_wider_head_from_scratch():
+    """finalize.head_hidden: the refit trains a fresh head of that width (seeded, centred where the
+    streamed one was), which then is the map everywhere; the streamed head is left as it was."""
+    system = _system(refine_global=False)
+    old = system.head
+    before_old = [p.detach().clone() for p in old.parameters()]
+    cfg = system.config.with_overrides(mapping={"steps_per_cycle": 4}, finalize={"steps": 8, "head_hidden": 32})
+    system.config = system.mapper.config = cfg
+    fresh = [p.detach().clone() for p in system._new_head(32).parameters()]
+    assert all(torch.equal(a, b) for a, b in zip(fresh, system._new_head(32).parameters()))  # seeded
+    assert system.finalize() == 8
+    new = system.head
+    assert new is not old and new.config.hidden == 32 and torch.equal(new.centre_3, old.centre_3)
+    assert system.final_tracker.head is new and system.mapper.head is new
+    assert any(not torch.equal(a, b) for a, b in zip(fresh, new.parameters()))  # trained from its seeded start
+    assert all(torch.equal(a, b) for a, b in zip(before_old, old.parameters()))
+    system.config = system.mapper.config = cfg.with_overrides(finalize={"steps": 0, "head_hidden": 64})
+    assert system.finalize() == 0 and system.head is new  # no refit, no new head
+
+
 @pytest.mark.parametrize(
     ("steps", "per_keyframe", "cap", "keyframes", "total"),
     [
@@ -169,6 +189,7 @@ def test_finalize_batch_size_sets_the_features_per_step():
         {"finalize": {"batch_size": -1}},
         {"finalize": {"steps_per_keyframe": -1}},
         {"finalize": {"max_steps": -1}},
+        {"finalize": {"head_hidden": -1}},
         {"tracking": {"motion_model_max_gap_s": -0.1}},
         {"tracking": {"motion_model_max_ratio": 0.0}},
         {"tracking": {"max_consecutive_failures": -1}},
