@@ -50,6 +50,7 @@ VARIANTS: dict[str, tuple[dict | None, dict]] = {
     "fresh-128x32-12k": ({"grid": 32}, {**FIXED, "steps": 12000}),
     # the same wider head through the finalize path (finalize.head_hidden), 12,000 steps up to 80 per keyframe
     "finalize-256-12k-per-kf-80": (None, {"head_hidden": 256, "steps": 12000, "steps_per_keyframe": 80}),
+    "finalize-320-12k-per-kf-80": (None, {"head_hidden": 320, "steps": 12000, "steps_per_keyframe": 80}),
 }
 
 
