@@ -24,7 +24,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from aceslam.io.holdout import HoldoutSplit  # noqa: E402
 from aceslam.presets import preset_config  # noqa: E402
-from aceslam.reloc.heads import build_head  # noqa: E402
 from aceslam.slam.runner import run_slam  # noqa: E402
 from backend_ab import copy_system, judge  # noqa: E402
 from reloc import add_scene_args, make_sequence  # noqa: E402
@@ -56,10 +55,7 @@ VARIANTS: dict[str, tuple[dict | None, dict]] = {
 
 def with_head(system, config) -> None:
     """Give ``system`` a new, untrained head of ``config.head`` centred where the old one was."""
-    old = system.head
-    head = build_head(old.descriptor_dim, config.head).to(system.device)
-    head.set_bounds(old.centre_3)
-    system.replace_head(head)
+    system.replace_head(system.new_head(config.head))
 
 
 def main() -> None:

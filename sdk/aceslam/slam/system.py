@@ -17,7 +17,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from aceslam.config import QUERY_RAY_ITERATIONS, SlamConfig
+from aceslam.config import QUERY_RAY_ITERATIONS, HeadConfig, SlamConfig
 from aceslam.errors import ConfigError
 from aceslam.features.extractors import FrameFeatures
 from aceslam.io.depth_correction import DepthCorrection
@@ -232,13 +232,12 @@ class AceSlam:
         the streamed one (docs/design.md#finalize.head_hidden)."""
         fcfg = self.config.finalize
         if fcfg.head_hidden and fcfg.total_steps(len(self.keyframes)) > 0:
-            self.replace_head(self._new_head(fcfg.head_hidden))
+            self.replace_head(self.new_head(dataclasses.replace(self.config.head, hidden=fcfg.head_hidden)))
         return self.mapper.finalize(self.keyframes, progress)
 
-    def _new_head(self, hidden: int) -> SceneHead:
-        """An untrained head ``hidden`` units wide, centred where the streamed one is; seeded
-        from ``config.seed`` without touching the process's random stream."""
-        config = dataclasses.replace(self.config.head, hidden=hidden)
+    def new_head(self, config: HeadConfig) -> SceneHead:
+        """An untrained head of ``config``, centred where the current one is, for :meth:`replace_head`;
+        seeded from ``config.seed`` without touching the process's random stream."""
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.config.seed + 3)
             head = build_head(self.head.descriptor_dim, config).to(self.device)

@@ -140,8 +140,9 @@ def test_finalize_with_head_hidden_fits_a_new_wider_head_from_scratch():
     before_old = [p.detach().clone() for p in old.parameters()]
     cfg = system.config.with_overrides(mapping={"steps_per_cycle": 4}, finalize={"steps": 8, "head_hidden": 32})
     system.config = system.mapper.config = cfg
-    fresh = [p.detach().clone() for p in system._new_head(32).parameters()]
-    assert all(torch.equal(a, b) for a, b in zip(fresh, system._new_head(32).parameters()))  # seeded
+    wide = dataclasses.replace(system.config.head, hidden=32)
+    fresh = [p.detach().clone() for p in system.new_head(wide).parameters()]
+    assert all(torch.equal(a, b) for a, b in zip(fresh, system.new_head(wide).parameters()))  # seeded
     assert system.finalize() == 8
     new = system.head
     assert new is not old and new.config.hidden == 32 and torch.equal(new.centre_3, old.centre_3)
