@@ -1,6 +1,6 @@
 """Map capacity for saved maps: map size / training against keyframe ATE and held-out recall.
 
-SLAM runs once per scene and seed (offline, every ``--holdout-every``-th frame held out, finalize
+SLAM runs once per scene and seed (offline, or ``--mode realtime``, every ``--holdout-every``-th frame held out, finalize
 off); the pose graph corrects the keyframes once; then each variant refits a map on those same
 corrected poses and is judged as a user meets it: keyframe ATE (every keyframe relocalized against
 the refitted map), held-out recall at 5 cm / 5° and 10 cm / 10° from the saved fp16 artifact,
@@ -50,6 +50,8 @@ VARIANTS: dict[str, tuple[dict | None, dict]] = {
     # the same wider head through the finalize path (finalize.head_hidden), 12,000 steps up to 80 per keyframe
     "finalize-256-12k-per-kf-80": (None, {"head_hidden": 256, "steps": 12000, "steps_per_keyframe": 80}),
     "finalize-320-12k-per-kf-80": (None, {"head_hidden": 320, "steps": 12000, "steps_per_keyframe": 80}),
+    # real time's streamed head is grid 8: the offline map's grid 16 with the wider head
+    "fresh-256x16-12k-per-kf-80": ({"hidden": 256, "grid": 16}, {"steps": 12000, "steps_per_keyframe": 80}),
 }
 
 
@@ -62,16 +64,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_scene_args(ap)
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    ap.add_argument("--mode", choices=["offline", "realtime"], default="offline", help="how SLAM runs before the refits")
     args = ap.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}")
-    print(f"# offline, every {args.holdout_every}-th frame held out; pose graph once, then each variant refits the map")
+    print(f"# {args.mode}, every {args.holdout_every}-th frame held out; pose graph once, then each variant refits the map")
     print(
         "scene | seed | variant | keyframes | steps | kf ATE cm | R@5 % | R@10 % | median cm | wrong | map KB | refit s | ms RANSAC"
     )
     for scene in args.scenes:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             split = HoldoutSplit(make_sequence(scene, args.max_frames, seed), args.holdout_every)
-            full = preset_config(None, mode="offline").with_overrides(seed=seed)
+            full = preset_config(None, mode=args.mode).with_overrides(seed=seed)
             torch.manual_seed(seed)
             run = run_slam(split, full.with_overrides(finalize={"steps": 0}))
             queries = [run.extractor.extract(split.base.frame(int(i)), split.intrinsics) for i in split.held_out_indices]

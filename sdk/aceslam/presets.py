@@ -22,12 +22,12 @@ OFFLINE_BACKEND = {"live": True}
 #: offline, 10 failed frames in a row (not 3) before one is taken at the last pose: views filled by
 #: people stay out of the map (docs/design.md#tracking.max_consecutive_failures; real time keeps 3)
 OFFLINE_TRACKING = {"max_consecutive_failures": 10}
-#: offline, the final refit takes 80 map steps per keyframe from 4,000 up to 20,000: a long session's
-#: map is not left under-trained (docs/design.md#finalize.steps_per_keyframe; real time keeps 4,000)
+#: the final refit takes 80 map steps per keyframe from 4,000 up to 20,000: a long session's map is
+#: not left under-trained (docs/design.md#finalize.steps_per_keyframe; gpu real time keeps 4,000)
 OFFLINE_FINALIZE = {"steps_per_keyframe": 80}
-#: offline on the CPU, the refit trains a new 256-wide head from scratch, from 12,000 steps up: a
-#: closer map of the corrected keyframes for 2.5x the bytes (docs/design.md#finalize.head_hidden)
-CPU_OFFLINE_FINALIZE = {**OFFLINE_FINALIZE, "steps": 12000, "head_hidden": 256}
+#: on the CPU, in both modes, the refit trains a new 256-wide head from scratch, from 12,000 steps up:
+#: a closer map of the corrected keyframes for 2.5-3x the bytes (docs/design.md#finalize.head_hidden)
+CPU_FINALIZE = {**OFFLINE_FINALIZE, "steps": 12000, "head_hidden": 256}
 
 
 def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
@@ -35,9 +35,10 @@ def cpu_fast(mode: Mode = "realtime") -> SlamConfig:
     where steps are not scarce, the default (grid 16) head is kept (docs/design.md#presets)."""
     if mode == "offline":
         return SlamConfig(preset="cpu-fast", mode="offline").with_overrides(
-            backend=OFFLINE_BACKEND, tracking=OFFLINE_TRACKING, finalize=CPU_OFFLINE_FINALIZE
+            backend=OFFLINE_BACKEND, tracking=OFFLINE_TRACKING, finalize=CPU_FINALIZE
         )
     return SlamConfig(preset="cpu-fast").with_overrides(
+        finalize=CPU_FINALIZE,  # after the stream, the saved map is refitted as offline (on grid 8)
         head={"grid": 8},  # half the map step and relocalization cost: twice the steps
         ransac={"prior_accept_ratio": 0.3},
         tracking={"match_keyframes_back": 2},  # the coarser real-time map leans on matches, which need overlap
@@ -61,7 +62,7 @@ def accurate(mode: Mode = "offline") -> SlamConfig:
     """Offline quality: full-resolution features, more cycles per frame."""
     return SlamConfig(preset="accurate", mode=mode).with_overrides(
         backend=OFFLINE_BACKEND if mode == "offline" else {},
-        finalize=CPU_OFFLINE_FINALIZE if mode == "offline" else {},
+        finalize=CPU_FINALIZE,
         features={"scale": 1.0},
         mapping={"offline_cycles_per_frame": 4},
     )

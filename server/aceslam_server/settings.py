@@ -66,7 +66,7 @@ class Settings(BaseSettings):
     session_idle_timeout_s: float = Field(default=30.0, gt=0.0, le=3600.0)
     session_max_frames: int = Field(default=108000, ge=1, description="frames per session (1 h at 30 Hz)")
     session_preset: str | None = Field(default=None, description="SDK preset of sessions; None = hardware default")
-    # a session's final refit holds a mapping thread for ~10-40 s on a CPU: cap it on a busy server
+    # a session's final refit holds a mapping thread for ~1-2.5 min on a CPU: cap it on a busy server
     session_final_steps: int | None = Field(default=None, ge=0, description="final refit map steps; None = the preset's")
     log_level: str = "INFO"
     # Ray Serve engine (`serve --engine ray`, ray_engine.py; docs/deploy.md)

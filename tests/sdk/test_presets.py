@@ -34,14 +34,16 @@ def test_offline_waits_ten_failed_frames_before_taking_one_real_time_three():
     assert preset_config("cpu-fast", "cpu", "realtime").tracking.max_consecutive_failures == 3
 
 
-def test_offline_refits_long_sessions_with_more_steps_real_time_a_fixed_count():
-    """docs/design.md#finalize.steps_per_keyframe: 80 steps per keyframe, offline only; on the CPU
-    from 12,000 up into a new 256-wide head (docs/design.md#finalize.head_hidden), on CUDA from
-    4,000 up into the streamed head (already 256 wide)."""
+def test_the_final_refit_grows_with_the_session_into_a_new_head_on_the_cpu():
+    """docs/design.md#finalize.steps_per_keyframe: 80 steps per keyframe; on the CPU, in both modes,
+    from 12,000 up into a new 256-wide head (docs/design.md#finalize.head_hidden); on CUDA offline
+    from 4,000 up into the streamed head (already 256 wide), in real time 4,000."""
     for name, least, hidden in (("cpu-fast", 12000, 256), ("crowd", 12000, 256), ("accurate", 12000, 256), ("gpu", 4000, 0)):
         offline = preset_config(name, "cpu", "offline").finalize
         assert offline.total_steps(40) == least and offline.total_steps(190) == 15200, name
         assert offline.total_steps(10_000) == offline.max_steps == 20000, name
         assert offline.head_hidden == hidden, name
-    realtime = preset_config("cpu-fast", "cpu", "realtime").finalize
-    assert realtime.total_steps(190) == 4000 and realtime.head_hidden == 0
+    for name in ("cpu-fast", "crowd", "accurate"):
+        assert preset_config(name, "cpu", "realtime").finalize == preset_config(name, "cpu", "offline").finalize, name
+    gpu_realtime = preset_config("gpu", "cpu", "realtime").finalize
+    assert gpu_realtime.total_steps(190) == 4000 and gpu_realtime.head_hidden == 0

@@ -19,7 +19,7 @@ def test_the_client_sets_seed_scale_and_preset_over_the_server_default(tmp_path)
     config = session_config(settings, _start(preset="cpu-fast", seed=7, feature_scale=0.25), "cpu")
     assert (config.preset, config.seed, config.features.scale, config.device) == ("cpu-fast", 7, 0.25, "cpu")
     # without a cap the final refit is the preset's own
-    assert config.finalize.steps == preset_config("cpu-fast", "cpu").finalize.steps == 4000
+    assert config.finalize == preset_config("cpu-fast", "cpu").finalize and config.finalize.steps == 12000
 
 
 def test_the_server_caps_the_final_refit(tmp_path):
