@@ -55,11 +55,6 @@ VARIANTS: dict[str, tuple[dict | None, dict]] = {
 }
 
 
-def with_head(system, config) -> None:
-    """Give ``system`` a new, untrained head of ``config.head`` centred where the old one was."""
-    system.replace_head(system.new_head(config.head))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_scene_args(ap)
@@ -86,8 +81,8 @@ def main() -> None:
                 cfg = full.with_overrides(finalize=fin_over, **({"head": head_over} if head_over is not None else {}))
                 system = copy_system(corrected)
                 system.config = system.mapper.config = system.tracker.config = cfg
-                if head_over is not None:
-                    with_head(system, cfg)
+                if head_over is not None:  # a new, untrained head centred where the old one was
+                    system.replace_head(system.new_head(cfg.head))
                 torch.manual_seed(seed)
                 t0 = time.perf_counter()
                 steps = system.finalize()

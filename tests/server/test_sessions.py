@@ -29,7 +29,7 @@ def test_the_server_caps_the_final_refit(tmp_path):
     capped = session_config(Settings(data_dir=tmp_path, session_final_steps=500), _start(preset="accurate"), "cpu")
     assert preset_config("accurate", "cpu").finalize.total_steps(300) > 4000
     assert capped.finalize.total_steps(300) == 500
-    # and into the streamed head: the offline presets' new, wider head needs thousands of steps
+    # and into the streamed head: the CPU presets' new, wider head needs thousands of steps
     assert preset_config("accurate", "cpu").finalize.head_hidden == 256 and capped.finalize.head_hidden == 0
     with pytest.raises(ValueError):
         Settings(data_dir=tmp_path, session_final_steps=-1)

@@ -237,7 +237,7 @@ class AceSlam:
 
     def new_head(self, config: HeadConfig) -> SceneHead:
         """An untrained head of ``config``, centred where the current one is, for :meth:`replace_head`;
-        seeded from ``config.seed`` without touching the process's random stream."""
+        seeded from the SLAM ``seed`` without touching the process's random stream."""
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.config.seed + 3)
             head = build_head(self.head.descriptor_dim, config).to(self.device)
